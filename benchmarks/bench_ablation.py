@@ -4,8 +4,12 @@ Same ground truth as bench_baselines.py (make_benchmark copies of fish3, Blub, c
 aniso, warp, bend; two categories). The workflow prepares the inputs only (results/normalized,
 results/features, results/augmented); every variant then trains its own model per source with
 the `tritex train` command on those same inputs, the settings the workflow would pass
-(`--settings`, cpu preset) and the same `--steps`:
-  full                 MSE + L_app (the cpu preset's appearance loss) + both augmentations
+(`--settings`, cpu preset) and the same `--steps`; "full" is the workflow's own model, the one
+bench_baselines.py scores:
+  full                 MSE + L_app (the cpu preset's appearance loss) + both augmentations,
+                       transferred with the config's palette setting (cpu preset: snapped to
+                       the source's palette), as the workflow does
+  full, no palette snap  the same model, `--palette none`
   w/o network          the full model's nearest neighbour in feature space (`--method nn`)
   w/o MSE              `--no-mse`
   w/o L_app            `--no-appearance`
@@ -34,13 +38,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import common  # noqa: E402
 
-# variant -> (flags of `tritex train`, trains its own model, uses the preprocessing variants)
+# variant -> (flags of `tritex train`, uses the preprocessing variants) for a model of its own;
+# None: reuses the full model; "workflow": the workflow's model
 VARIANTS = {
     "w/o network (nn)": None,
     "w/o MSE": (["--no-mse"], True),
     "w/o L_app": (["--no-appearance"], True),
     "w/o augmentation": (["--no-augment"], False),
-    "full": ([], True),
+    "full, no palette snap": None,
+    "full": "workflow",
 }
 PAPER = {  # SIFID / CLIP of the paper's ablation table, for reference
     "w/o network (nn)": (0.23, 0.86), "w/o MSE": (0.23, 0.86), "w/o L_app": (0.28, 0.85),
@@ -80,36 +86,39 @@ def main(argv=None):
     from tritex.transfer import BakeSettings, load_model, transfer_one
 
     out = Path(a.out)
-    work, config, pairs = common.gt_work(out, a.steps, a.quick)
+    work, config, pairs = common.gt_work(out, a.steps, a.quick, a.sources)
     resolved = resolve(config)
     steps = resolved["train"]["steps"]
     settings = common.train_settings(config)
     bake = BakeSettings(resolved["bake"]["mode"], resolved["bake"]["size"], resolved["bake"]["gutter"], resolved["bake"]["uv_mode"])
     size = a.eval_size or (128 if a.quick else 256)
-    prep = common.run_snakemake(work, common.gt_inputs(pairs, config))
-
     sources = list(dict.fromkeys(q["source"] for q in pairs))
+    workflow_models = {q["source"]: work / "results" / "models" / q["wf_category"] / f"{q['source']}.pt" for q in pairs}
+    prep = common.run_snakemake(work, common.gt_inputs(pairs, config) + [str(m.relative_to(work)) for m in workflow_models.values()])
+
     models, train_rows = {}, []
     for source in sources:
+        models[source, "full"] = workflow_models[source]
         for variant, spec in VARIANTS.items():
-            if spec is None:
+            if not isinstance(spec, tuple):
                 continue
             flags, with_variants = spec
             models[source, variant], m = train_variant(work, source, variant, flags, with_variants,
                                                        resolved["augment"]["count"], settings, steps, a.threads)
             train_rows.append({"source": source, "variant": variant, "train_s": m["seconds"], "peak_rss_mb": m["peak_rss_mb"]})
             print(f"# trained {source} {variant}: {m['seconds']:.0f} s", file=sys.stderr, flush=True)
-        models[source, "w/o network (nn)"] = models[source, "full"]
+        models[source, "w/o network (nn)"] = models[source, "full, no palette snap"] = models[source, "full"]
 
     rows = []
     for source in sources:
         for variant in VARIANTS:
             model = load_model(models[source, variant], "cpu")
             method = "nn" if variant.startswith("w/o network") else "network"
+            palette = "none" if variant.endswith("no palette snap") else resolved["transfer"]["palette"]
             for pair in (q for q in pairs if q["source"] == source):
                 files = common.gt_prepared(pair, work)
                 glb = out / "work" / "ablation" / slug(variant) / f"{pair['target']}.glb"
-                transfer_one(model, files["mesh"], files["features"], files["frame"], glb, method, bake)
+                transfer_one(model, files["mesh"], files["features"], files["frame"], glb, method, bake, palette)
                 score = common.score_result(pair, work, glb, size, a.inception, a.clip)
                 rows.append({"category": pair["category"], "source": source, "target": pair["target"], "variant": variant} | score)
             print(f"# scored {source} {variant}", file=sys.stderr, flush=True)
@@ -123,7 +132,8 @@ def main(argv=None):
         f"## Ablation ({'quick' if a.quick else 'full'})\n",
         f"{len(pairs)} ground-truth pairs in {len({q['category'] for q in pairs})} categories; {steps} steps per model; "
         f"bake {bake.size}^2; evaluation views {size}^2; preparation by the workflow {prep:.0f} s (less where reused). "
-        f"L_app is the cpu preset's `{resolved['train']['appearance_loss']}` loss (weight {resolved['train']['appearance_weight']}).\n",
+        f"L_app is the cpu preset's `{resolved['train']['appearance_loss']}` loss (weight {resolved['train']['appearance_weight']}); "
+        f"palette `{resolved['transfer']['palette']}` for every network row but the one that says otherwise.\n",
         "Mean of the category means (PSNR, SSIM, sharpness: higher is better; ΔE, histogram distance: lower):\n",
         common.table(overall, ["variant", "pairs", *keys], digits),
         "Per category:\n",

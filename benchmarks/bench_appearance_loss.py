@@ -1,6 +1,6 @@
 """Which weight-free L_app restores the detail MSE alone blurs away? Held-out views of real meshes.
 
-Trains the cpu preset on each source with L_app = none (MSE alone), gradient, ssim and gram, and
+Trains the cpu preset on each source with L_app = none (MSE alone), gradient, ssim (two weights) and gram, and
 scores self-reconstruction on the 10 fixed evaluation views, which no training camera uses:
 PSNR (higher is better) and sharpness = mean luminance gradient of the render over the ground
 truth's (1 is as sharp as the truth). The default must be sharper than MSE alone at equal or
@@ -8,7 +8,7 @@ better PSNR.
 
     .venv/bin/python benchmarks/bench_appearance_loss.py [--meshes spot zebra] [--steps 1500]
 
-About 4 x (training time) per mesh: ~20 minutes per mesh on 2 quiet cores at 1500 steps.
+About 5 x (training time) per mesh: ~30 minutes per mesh on 2 quiet cores at 1500 steps.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ SOURCES = {
     "blub": ("fish/blub.glb", (0, 0, 0)),
     "fish3": ("fish/quaternius_fish3.glb", (0, 0, 0)),
 }
-LOSSES = {"none (MSE only)": ("none", 0.0), "gradient": ("gradient", 0.5), "ssim": ("ssim", 0.5), "gram": ("gram", 50.0)}
+LOSSES = {"none (MSE only)": ("none", 0.0), "gradient": ("gradient", 0.5), "ssim": ("ssim", 0.5),
+          "ssim (the default)": ("ssim", 0.2), "gram": ("gram", 50.0)}
 
 
 def prepare(work: Path, rel: str, rotation, resolved: dict):

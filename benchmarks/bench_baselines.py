@@ -6,7 +6,10 @@ quadrupeds (quaternius_cow, Spot). Each mesh is a source; its targets are its ow
 copies. The workflow (cpu preset) prepares everything, trains one model per source and
 transfers it (the network). Methods, all baked the same way (the config's bake settings) and
 written in the target's original frame:
-  network       the workflow's transfer
+  network       the workflow's transfer (the config's palette setting: the cpu preset snaps to
+                the source's palette)
+  network, no palette snap
+                the same model with `--palette none`: the colours as the network regresses them
   nn            the paper's "w/o network": nearest source sample in feature space
                 (`tritex transfer --method nn`, same model file)
   nearest point each point takes the colour of the nearest source surface point in the
@@ -37,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import common  # noqa: E402
 
-METHODS = ("network", "nn", "nearest point", "mean colour")
+METHODS = ("network", "network, no palette snap", "nn", "nearest point", "mean colour")
 SAMPLES = 200_000
 
 
@@ -89,7 +92,7 @@ def main(argv=None):
     from tritex.transfer import BakeSettings, load_model, transfer_one
 
     out = Path(a.out)
-    work, config, pairs = common.gt_work(out, a.steps, a.quick)
+    work, config, pairs = common.gt_work(out, a.steps, a.quick, a.sources)
     resolved = resolve(config)
     settings = BakeSettings(resolved["bake"]["mode"], resolved["bake"]["size"], resolved["bake"]["gutter"], resolved["bake"]["uv_mode"])
     size = a.eval_size or (128 if a.quick else 256)
@@ -109,6 +112,10 @@ def main(argv=None):
         start = time.perf_counter()
         transfer_one(models[src], files["mesh"], files["features"], files["frame"], base / f"{pair['target']}_nn.glb", "nn", settings)
         results["nn"] = (base / f"{pair['target']}_nn.glb", time.perf_counter() - start)
+        start = time.perf_counter()
+        transfer_one(models[src], files["mesh"], files["features"], files["frame"], base / f"{pair['target']}_raw.glb",
+                     "network", settings, "none")
+        results["network, no palette snap"] = (base / f"{pair['target']}_raw.glb", time.perf_counter() - start)
         for method, field in (("nearest point", nearest_point_field(*samples[src])), ("mean colour", mean_colour_field(samples[src][1]))):
             glb = base / f"{pair['target']}_{method.replace(' ', '_')}.glb"
             start = time.perf_counter()
@@ -128,7 +135,9 @@ def main(argv=None):
     md = [
         f"## Quality: network against baselines ({'quick' if a.quick else 'full'})\n",
         f"{len(pairs)} ground-truth pairs ({', '.join(sorted({q['target'] for q in pairs}))}); "
-        f"train steps {resolved['train']['steps']}, bake {settings.size}^2, evaluation views {size}^2; "
+        f"train steps {resolved['train']['steps']}, L_app {resolved['train']['appearance_loss']} "
+        f"(weight {resolved['train']['appearance_weight']}), palette {resolved['transfer']['palette']}, "
+        f"bake {settings.size}^2, evaluation views {size}^2; "
         f"workflow (preparation, training, network transfer) {wall:.0f} s (less where an earlier run's files were reused).\n",
         "Mean of the category means (PSNR, SSIM, sharpness: higher is better; ΔE, histogram distance: lower):\n",
         common.table(overall, ["method", "pairs", *keys], digits),

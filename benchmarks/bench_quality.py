@@ -4,7 +4,8 @@ For each source mesh the benchmark makes deformed copies that keep the texture a
 (`tritex.deform`), runs the real workflow (normalize ... train ... transfer, cpu preset) on the
 source with the bare deformed copies and the source itself as targets, and scores the baked
 results against ground truth on the 10 evaluation views. The nearest-neighbour-in-feature
-baseline (`--method nn`) is scored on the same targets from the same model file.
+baseline (`--method nn`) is scored on the same targets from the same model file, and so is the
+network without the palette snap (`raw`: `--palette none`), to show what the snap changes.
 
     .venv/bin/python benchmarks/bench_quality.py [--meshes fish3 spot ...] [--steps N] [--out DIR]
 
@@ -83,17 +84,21 @@ def bench_source(name: str, out: Path, steps: int | None) -> list[dict]:
     result = []
     for t in targets:
         net = json.loads((work / "results" / "eval" / "pairs" / name / name / f"{t}.json").read_text())
-        nn_glb = work / "nn" / f"{t}.glb"
-        transfer_one(model, work / "results" / "normalized" / f"{t}.glb", work / "results" / "features" / f"{t}.h5",
-                     work / "results" / "normalized" / f"{t}.json", nn_glb, "nn", BakeSettings())
-        nn = evaluate_pair(work / "results" / "normalized" / f"{name}.glb", nn_glb,
-                           work / "results" / "normalized" / f"{t}.json", gt.get(t, str(src)))
+        prepared = [work / "results" / "normalized" / f"{t}.glb", work / "results" / "features" / f"{t}.h5",
+                    work / "results" / "normalized" / f"{t}.json"]
+        scored = {}
+        for label, method, palette in (("nn", "nn", "none"), ("raw", "network", "none")):
+            glb = work / label / f"{t}.glb"
+            transfer_one(model, *prepared, glb, method, BakeSettings(), palette)
+            scored[label] = evaluate_pair(work / "results" / "normalized" / f"{name}.glb", glb,
+                                          work / "results" / "normalized" / f"{t}.json", gt.get(t, str(src)))
+        nn, raw = scored["nn"], scored["raw"]
         deformation = "self" if t == name else t.split("_")[-1]
         result.append({
             "source": name, "kind": kind, "target": deformation,
-            "psnr_net": net["psnr"], "psnr_nn": nn["psnr"],
-            "sharp_net": net["sharpness"], "sharp_nn": nn["sharpness"],
-            "hist_net": net["hist_to_source"], "hist_nn": nn["hist_to_source"],
+            "psnr_net": net["psnr"], "psnr_nn": nn["psnr"], "psnr_raw": raw["psnr"],
+            "sharp_net": net["sharpness"], "sharp_nn": nn["sharpness"], "sharp_raw": raw["sharpness"],
+            "hist_net": net["hist_to_source"], "hist_nn": nn["hist_to_source"], "hist_raw": raw["hist_to_source"],
             "ssim_net": net["ssim"], "ssim_nn": nn["ssim"],
             "train_s": train_s, "train_rss_mb": train_rss, "workflow_s": wall,
         })
@@ -125,7 +130,13 @@ def main(argv=None):
         f"deformed targets ({len(deformed)}): mean PSNR network {mean('psnr_net'):.2f} dB vs NN {mean('psnr_nn'):.2f} dB; "
         f"sharpness network {mean('sharp_net'):.3f} (NN {mean('sharp_nn'):.3f}); "
         f"histogram distance network {mean('hist_net'):.3f} vs NN {mean('hist_nn'):.3f}",
+        f"without the palette snap: mean PSNR {mean('psnr_raw'):.2f} dB, sharpness {mean('sharp_raw'):.3f}, "
+        f"histogram distance {mean('hist_raw'):.3f}",
     ]
+    for r in deformed:
+        ok = r["psnr_net"] > r["psnr_nn"] and r["sharp_net"] >= 0.9 and r["hist_net"] <= r["hist_nn"]
+        summary.append(f"deformed {r['source']} {r['target']}: beats NN without blur "
+                       f"(PSNR > NN, sharpness >= 0.9, histogram <= NN): {'met' if ok else 'NOT met'}")
     for r in rows:
         if r["target"] == "self":
             need = TARGET_PSNR[r["kind"]]

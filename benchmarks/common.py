@@ -368,14 +368,15 @@ GT_CATEGORIES = {
     "quadrupeds": {"cow": "quadrupeds/quaternius_cow.glb", "spot": "quadrupeds/spot_cow.glb"},
 }
 GT_DEFORMATIONS = ["aniso", "warp", "bend"]
+GT_SOURCES = [name for meshes in GT_CATEGORIES.values() for name in meshes]
 
 
-def gt_benchmark(work: Path, quick: bool, deformations=None) -> tuple[dict, list[dict]]:
+def gt_benchmark(work: Path, quick: bool, deformations=None, sources=None) -> tuple[dict, list[dict]]:
     """Make the ground-truth targets and the workflow config that prepares them.
 
     Each source mesh is its own workflow category (its targets are its own deformed copies, the
     only ones with a ground truth). Returns (config, pairs); a pair is {category (benchmark),
-    wf_category, source, target, gt, bare}."""
+    wf_category, source, target, gt, bare}. `sources` keeps only those source meshes."""
     from tritex.deform import make_benchmark
 
     work = Path(work)
@@ -383,6 +384,8 @@ def gt_benchmark(work: Path, quick: bool, deformations=None) -> tuple[dict, list
     pairs, categories, gt = [], {}, {}
     for category, meshes in GT_CATEGORIES.items():
         for name, rel in list(meshes.items())[: 1 if quick else None]:
+            if sources and name not in sources:
+                continue
             src = str(mesh_file(rel))
             manifest = work / "gt" / name / "manifest.json"
             if manifest.exists() and {r["deformation"] for r in json.loads(manifest.read_text())} == set(deformations):
@@ -622,16 +625,21 @@ def add_evaluation_arguments(p) -> None:
     p.add_argument("--eval-size", type=int, help="evaluation view size (default 256; quick 128)")
     p.add_argument("--inception", default="", help="InceptionV3 weights file: adds SIFID")
     p.add_argument("--clip", default="", help="local CLIP model directory: adds CLIP similarity")
+    p.add_argument("--sources", nargs="+", choices=GT_SOURCES, help="only these source meshes (default: all four)")
 
 
-def gt_work(out: Path, steps: int | None, quick: bool):
+def gt_work(out: Path, steps: int | None, quick: bool, sources=None):
     """The ground-truth benchmark's folder, config and pairs, shared by baselines and ablation.
 
-    Both write the same config.yaml for the same steps, so neither makes the other retrain.
+    Both write the same config.yaml for the same steps and sources, so neither makes the other
+    retrain: the workflow's model of a source is the network of the baselines and the "full"
+    row of the ablation.
     """
     work = Path(out) / "work" / "gt"
     work.mkdir(parents=True, exist_ok=True)
-    config, pairs = gt_benchmark(work, quick)
+    config, pairs = gt_benchmark(work, quick, sources=sources)
+    if not pairs:
+        raise SystemExit(f"no ground-truth source among {sources}; known: {', '.join(GT_SOURCES)}")
     config = quick_overrides(config, steps or (20 if quick else None), quick)
     write_config(work, config)
     return work, config, pairs

@@ -64,6 +64,7 @@ def command(name: str, a, out: Path) -> list[str]:
         cmd += ["--steps", str(a.steps)]
     if takes_weights:
         cmd += (["--inception", a.inception] if a.inception else []) + (["--clip", a.clip] if a.clip else [])
+        cmd += ["--sources", *a.sources] if a.sources else []
     return cmd
 
 
@@ -119,6 +120,8 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--inception", default="", help="InceptionV3 weights for SIFID (baselines, ablation)")
     p.add_argument("--clip", default="", help="local CLIP model directory (baselines, ablation)")
+    p.add_argument("--sources", nargs="+", choices=common.GT_SOURCES,
+                   help="ground-truth source meshes of baselines and ablation (default: all four)")
     p.add_argument("--timeout", type=float, help="seconds allowed per benchmark (default: none)")
     p.add_argument("--out", default=str(common.BENCH_DIR))
     a = p.parse_args(argv)

@@ -96,3 +96,35 @@ def test_raw_target_runs_the_whole_chain(model, tmp_path):
     scene = trimesh.load(out)
     assert len(scene.geometry) == 1
     assert np.allclose(trimesh.load(out, force="mesh").bounds, trimesh.load(src, force="mesh").bounds, atol=1e-4)
+
+
+def test_source_palette_is_exact_for_flat_colours_and_absent_for_textures():
+    from tritex.transfer import source_palette
+
+    rng = np.random.default_rng(0)
+    flat = np.array([[1.0, 0.5, 0.0], [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]])[rng.integers(3, size=5000)]
+    assert sorted(map(tuple, source_palette(flat).round(4))) == [(0, 0, 0), (1, 0.502, 0), (1, 1, 1)]
+    assert source_palette(rng.random((20000, 3))) is None
+    assert len(source_palette(rng.integers(0, 4, (20000, 3)) / 3.0)) == 64
+    assert source_palette(rng.integers(0, 4, (20000, 3)) / 3.0, max_colors=63) is None
+
+
+def test_palette_transfer_uses_only_source_colours(model):
+    from tritex.features.store import read_features
+    from tritex.transfer import colour_field, source_palette
+
+    tmp, m = model
+    features = read_features(tmp / "f0.h5")
+    points = features.vertices.astype(np.float32)
+    palette = source_palette(m.checkpoint["nn"]["colors"])
+    snapped = colour_field(m, features, "network", "source")(points)
+    raw = colour_field(m, features, "network", "none")(points)
+    distance = np.min(np.linalg.norm(snapped[:, None] - palette[None], axis=-1), axis=1)
+    assert distance.max() < 1e-6
+    assert np.min(np.linalg.norm(raw[:, None] - palette[None], axis=-1), axis=1).max() > 1e-3
+    # Snapping picks the nearest palette colour, so it never moves a colour further than any other choice.
+    chosen = np.linalg.norm(snapped - raw, axis=1)
+    best = np.min(np.linalg.norm(raw[:, None] - palette[None], axis=-1), axis=1)
+    assert np.allclose(chosen, best, atol=1e-5)
+    with pytest.raises(ValueError, match="unknown palette"):
+        colour_field(m, features, "network", "off")

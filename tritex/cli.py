@@ -211,6 +211,8 @@ def _transfer(p):
     p.add_argument("--features", help="the target's feature file (prepared target; needs --frame)")
     p.add_argument("--frame", help="the target's normalization JSON, to map the result back to its original frame")
     p.add_argument("--method", default="network", choices=["network", "nn"])
+    p.add_argument("--palette", default="none", choices=["source", "none"],
+                   help="source: snap the network's colours to the source's palette (no blended colours)")
     p.add_argument("--bake-mode", default="texture", choices=["texture", "vertex"])
     p.add_argument("--bake-size", type=int, default=512)
     p.add_argument("--gutter", type=int, default=4)
@@ -225,11 +227,11 @@ def _transfer(p):
         if a.features:
             if a.also:
                 raise ValueError("--also works with raw targets only; prepared targets run one per call")
-            transfer_one(model, a.target, a.features, a.frame, a.out, a.method, settings)
+            transfer_one(model, a.target, a.features, a.frame, a.out, a.method, settings, a.palette)
             print(f"transferred {a.model} onto {a.target} ({a.method}) -> {a.out}")
             return
         for target, out in [(a.target, a.out), *a.also]:
-            transfer_raw(model, target, out, a.method, settings)
+            transfer_raw(model, target, out, a.method, settings, a.palette)
             print(f"transferred {a.model} onto {target} ({a.method}) -> {out}")
 
     return run

@@ -42,8 +42,8 @@ class TrainConfig:
     view_bank: int = 48
     lr_network: float = 1e-3
     lr_mlp: float = 1e-3
-    appearance_loss: str = "gradient"
-    appearance_weight: float = 0.5
+    appearance_loss: str = "ssim"
+    appearance_weight: float = 0.2
     appearance_weights: str = ""
     use_mse: bool = True
     augment: bool = True

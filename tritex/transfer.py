@@ -4,6 +4,8 @@ Two colour fields share one interface, so they can always be compared:
 - `network`: the target's features -> the model's PCA -> triplane -> one network pass -> MLP at points;
 - `nn` (the paper's "w/o network" baseline): each point takes the colour of the source vertex
   nearest in feature space.
+The network's field can be snapped to a flat-coloured source's palette (`palette="source"`), so
+a transfer only ever uses colours the source has.
 A field is a function from points in the target's normalized frame to display sRGB colours.
 """
 
@@ -114,9 +116,52 @@ def nn_field(model: LoadedModel, features: FeatureFile):
     return color_fn
 
 
-def colour_field(model: LoadedModel, features: FeatureFile, method: str = "network"):
+PALETTES = ("source", "none")
+PALETTE_MAX_COLORS = 256
+
+
+def source_palette(colors: np.ndarray, max_colors: int = PALETTE_MAX_COLORS) -> np.ndarray | None:
+    """The source's distinct 8-bit colours when it has at most `max_colors` of them, else None.
+
+    Flat-coloured sources (vertex-coloured low-poly assets) get exactly their colours. A painted
+    texture gets None, no snapping: a k-means palette of such a texture was measured to make the
+    result less sharp and its histogram further from the source (Blub, Spot: README, "Measured
+    results").
+    """
+    colors = np.asarray(colors, np.float64).reshape(-1, 3)
+    distinct = np.unique(np.round(np.clip(colors, 0, 1) * 255), axis=0) / 255.0
+    return distinct.astype(np.float32) if len(distinct) <= max_colors else None
+
+
+def palette_snapped(color_fn, palette: np.ndarray):
+    """A colour field whose every colour is replaced by the nearest palette colour (in sRGB)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(np.asarray(palette, np.float64))
+    palette = np.asarray(palette, np.float32)
+
+    def snapped(points: np.ndarray) -> np.ndarray:
+        return palette[tree.query(np.asarray(color_fn(points), np.float64))[1]]
+
+    return snapped
+
+
+def colour_field(model: LoadedModel, features: FeatureFile, method: str = "network", palette: str = "none"):
+    """The colour field of `method`; palette "source" snaps the network's colours to a flat-coloured source's.
+
+    The network regresses colours, so where it is unsure it outputs averages the source never
+    had: blur at colour boundaries and a washed-out histogram. Snapping keeps where the network
+    puts each colour and takes the colour itself from the source. It applies when the source has
+    few distinct colours (`source_palette`); the nn baseline already returns source colours.
+    """
+    if palette not in PALETTES:
+        raise ValueError(f"unknown palette {palette!r}; choose one of {', '.join(PALETTES)}")
     if method == "network":
-        return network_field(model, features)
+        field = network_field(model, features)
+        colors = source_palette(model.checkpoint["nn"]["colors"]) if palette == "source" else None
+        if colors is not None:
+            field = palette_snapped(field, colors)
+        return field
     if method == "nn":
         return nn_field(model, features)
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -158,13 +203,14 @@ def transfer_one(
     out_glb,
     method: str = "network",
     settings: BakeSettings = BakeSettings(),
+    palette: str = "none",
 ) -> Mesh:
     """Colour one prepared target and write it as GLB in the target's original frame."""
     features = read_features(features_h5)
     check_features_match(model, features, features_h5)
     mesh = load_mesh(normalized_glb)
     to_original = read_frame(frame_json) if frame_json else None
-    baked = bake(mesh, colour_field(model, features, method), settings)
+    baked = bake(mesh, colour_field(model, features, method, palette), settings)
     export_glb(baked, out_glb, to_original)
     return baked
 
@@ -185,7 +231,8 @@ def feature_config_from_model(model: LoadedModel, device: str) -> FeatureConfig:
     return FeatureConfig(**{k: (tuple(v) if isinstance(v, list) and k != "backends" else v) for k, v in settings.items() if k in fields}, device=device)
 
 
-def transfer_raw(model: LoadedModel, target, out_glb, method: str = "network", settings: BakeSettings = BakeSettings()) -> Mesh:
+def transfer_raw(model: LoadedModel, target, out_glb, method: str = "network", settings: BakeSettings = BakeSettings(),
+                 palette: str = "none") -> Mesh:
     """The whole per-target chain for a raw file: normalize, simplify, features, field, bake, export."""
     from .config import resolve
     from .features.store import write_features
@@ -200,4 +247,5 @@ def transfer_raw(model: LoadedModel, target, out_glb, method: str = "network", s
         feats = extract_features(simplified, fcfg)
         write_features(tmp / "features.h5", feats, simplified.vertices, simplified.faces,
                        feature_attrs(fcfg) | {"settings": feature_settings_json(fcfg)})
-        return transfer_one(model, tmp / "normalized.glb", tmp / "features.h5", tmp / "frame.json", out_glb, method, settings)
+        return transfer_one(model, tmp / "normalized.glb", tmp / "features.h5", tmp / "frame.json", out_glb, method, settings,
+                            palette)

@@ -16,6 +16,7 @@ rule transfer:
         ),
     params:
         method=CFG["transfer"]["method"],
+        palette=CFG["transfer"]["palette"],
         bake=BAKE_ARGS,
         version=TRITEX_VERSION,
     log:
@@ -30,7 +31,7 @@ rule transfer:
         "../../envs/tritex.yaml"
     shell:
         "tritex transfer {input.model:q} {input.mesh:q} {output:q} --features {input.features:q} "
-        "--frame {input.frame:q} --method {params.method} {params.bake} --threads {threads} > {log:q} 2>&1"
+        "--frame {input.frame:q} --method {params.method} --palette {params.palette} {params.bake} --threads {threads} > {log:q} 2>&1"
 
 
 rule asset_sheet:

@@ -133,6 +133,10 @@ properties:
     additionalProperties: false
     properties:
       method: {type: string, enum: [network, nn]}
+      palette:
+        type: string
+        enum: [source, none]
+        description: source snaps the network's colours to the source's own palette; none keeps them as regressed (yaml reads a bare off as false, so the word is none)
   limits:
     type: object
     description: caps on input assets; over a cap an asset is refused, or simplified with a warning
