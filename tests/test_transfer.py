@@ -128,3 +128,25 @@ def test_palette_transfer_uses_only_source_colours(model):
     assert np.allclose(chosen, best, atol=1e-5)
     with pytest.raises(ValueError, match="unknown palette"):
         colour_field(m, features, "network", "off")
+
+
+def test_cli_transfer_snaps_by_the_models_preset(model, tmp_path):
+    """By hand, `tritex transfer` gives what the workflow gives: the cpu preset snaps a flat-coloured source."""
+    from tritex.cli import main
+    from tritex.render import linear_to_srgb
+    from tritex.transfer import source_palette
+
+    tmp, m = model
+    palette = source_palette(m.checkpoint["nn"]["colors"])
+    assert palette is not None and len(palette) <= 8  # the clownfish has a handful of flat colours
+    common = [str(tmp / "n.glb")]
+    flags = ["--features", str(tmp / "f0.h5"), "--frame", str(tmp / "n.json"), "--bake-mode", "vertex"]
+    colours = {}
+    for label, extra in (("default", []), ("none", ["--palette", "none"])):
+        out = tmp_path / f"{label}.glb"
+        assert main(["transfer", str(tmp / "m.pt"), *common, str(out), *flags, *extra]) == 0
+        colours[label] = linear_to_srgb(load_mesh(out).colors[:, :3])
+    off_palette = lambda c: np.min(np.linalg.norm(c[:, None] - palette[None], axis=-1), axis=1).max()  # noqa: E731
+    # 8-bit linear storage costs up to a few sRGB levels in the darks.
+    assert off_palette(colours["default"]) < 0.03
+    assert off_palette(colours["none"]) > 0.1

@@ -211,8 +211,9 @@ def _transfer(p):
     p.add_argument("--features", help="the target's feature file (prepared target; needs --frame)")
     p.add_argument("--frame", help="the target's normalization JSON, to map the result back to its original frame")
     p.add_argument("--method", default="network", choices=["network", "nn"])
-    p.add_argument("--palette", default="none", choices=["source", "none"],
-                   help="source: snap the network's colours to the source's palette (no blended colours)")
+    p.add_argument("--palette", choices=["source", "none"],
+                   help="source: snap the network's colours to a flat-coloured source's own colours; "
+                        "none: keep them as regressed (default: the model's preset)")
     p.add_argument("--bake-mode", default="texture", choices=["texture", "vertex"])
     p.add_argument("--bake-size", type=int, default=512)
     p.add_argument("--gutter", type=int, default=4)
@@ -220,10 +221,11 @@ def _transfer(p):
     p.add_argument("--device", default="auto")
 
     def run(a):
-        from .transfer import BakeSettings, load_model, transfer_one, transfer_raw
+        from .transfer import BakeSettings, load_model, preset_palette, transfer_one, transfer_raw
 
         model = load_model(a.model, a.device)
         settings = BakeSettings(a.bake_mode, a.bake_size, a.gutter, a.uv_mode)
+        a.palette = a.palette or preset_palette(model)
         if a.features:
             if a.also:
                 raise ValueError("--also works with raw targets only; prepared targets run one per call")

@@ -133,6 +133,13 @@ def source_palette(colors: np.ndarray, max_colors: int = PALETTE_MAX_COLORS) -> 
     return distinct.astype(np.float32) if len(distinct) <= max_colors else None
 
 
+def preset_palette(model: LoadedModel) -> str:
+    """The palette setting of the preset the model was trained with, so a by-hand transfer matches the workflow's."""
+    from .config import resolve
+
+    return resolve({"preset": model.checkpoint.get("preset", "cpu")})["transfer"]["palette"]
+
+
 def palette_snapped(color_fn, palette: np.ndarray):
     """A colour field whose every colour is replaced by the nearest palette colour (in sRGB)."""
     from scipy.spatial import cKDTree
