@@ -20,10 +20,13 @@ bake settings) and is scored with `tritex.evaluate.evaluate_pair`: PSNR, SSIM, C
 sharpness, histogram distance, plus SIFID / CLIP with `--inception` / `--clip`; averaged per
 category, then across categories. Rows = variants, as in the paper's table.
 
-Run: .venv/bin/python benchmarks/bench_ablation.py [--quick] [--steps N] [--inception W] [--clip DIR]
-Expected time on a quiet 2-core machine: 4 sources x 4 trainings; at the cpu preset's 1,500 steps
-(0.3-0.5 s each) a training takes about 10 minutes, so about 3 hours in all; `--steps 500` about
-70 minutes. --quick (fish3 and cow, aniso, 20 steps, one augmentation: 8 trainings of 20 steps)
+Run: .venv/bin/python benchmarks/bench_ablation.py [--quick] [--steps N] [--sources fish3 spot ...]
+         [--inception W] [--clip DIR]
+Expected time on a quiet 2-core machine: per source the workflow's model plus 3 trainings of its
+own; at the cpu preset's 1,500 steps a training takes 7-9 minutes, so about 2 hours for all four
+sources; `--steps 500` about 3 minutes a training, about 45 minutes for four sources and 20 for
+two (`--sources fish3 spot`, one per category), less where bench_baselines.py trained the
+workflow's models already. --quick (fish3 and cow, aniso, 20 steps, one augmentation: 8 trainings of 20 steps)
 takes about 3 minutes quiet (measured 11 minutes on a machine loaded 3-7x).
 The work folder results/bench/work/gt is shared with bench_baselines.py: do not run both at once.
 Writes results/bench/ablation.md, ablation.csv (summary), ablation_pairs.csv, ablation_train.csv, ablation.png.

@@ -23,7 +23,7 @@ when `--inception` / `--clip` weights are given; averaged per category, then acr
 Run: .venv/bin/python benchmarks/bench_baselines.py [--quick] [--steps N] [--inception W] [--clip DIR]
 Expected time on a quiet 2-core machine with the cpu preset's 1,500 steps: 4 trainings of about
 10 minutes (0.3-0.5 s per step) plus about 5 minutes of preparation and scoring, so 40-50
-minutes; `--steps 500` about 20. --quick (fish3 and cow, aniso only, 20 steps, one augmentation,
+minutes; `--steps 500` about 20 (measured 19.5 minutes from scratch, 2026-12-13). --quick (fish3 and cow, aniso only, 20 steps, one augmentation,
 256^2 bakes, 128^2 evaluation views) takes about 2 minutes (measured 1.6-4 min on a loaded machine).
 The work folder results/bench/work/gt is shared with bench_ablation.py: do not run both at once.
 Writes results/bench/baselines.md, baselines.csv (summary), baselines_pairs.csv, baselines_psnr.png,
