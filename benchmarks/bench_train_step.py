@@ -39,7 +39,8 @@ def main(argv=None):
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--steps", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--appearance", action="store_true", help="include the preset's weight-free L_app (splice needs weights)")
+    parser.add_argument("--appearance", action="store_true",
+                        help="include the preset's L_app (ssim in place of splice, which needs weights)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     resolved = resolve({"preset": args.preset})
@@ -50,7 +51,8 @@ def main(argv=None):
     opt = torch.optim.Adam(param_groups(net, cfg.lr_network, cfg.lr_mlp))
     R, views, size = cfg.resolution, cfg.views_per_step, cfg.view_size
     n_points = int(views * size * size * HIT_FRACTION)
-    app = make_appearance_loss("gradient") if args.appearance else None
+    app_name = "ssim" if cfg.appearance_loss == "splice" else cfg.appearance_loss
+    app = make_appearance_loss(app_name) if args.appearance else None
     g = torch.Generator().manual_seed(0)
     planes_in = torch.randn(3, model_cfg.in_channels, R, R, generator=g).to(device)
     points = (torch.rand(n_points, 3, generator=g) - 0.5).to(device)
