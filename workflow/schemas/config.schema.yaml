@@ -136,7 +136,7 @@ properties:
       palette:
         type: string
         enum: [source, none]
-        description: source snaps the network's colours to the source's own palette; none keeps them as regressed (yaml reads a bare off as false, so the word is none)
+        description: source snaps the network's colours to the source's own when it has at most 256 distinct ones; none keeps them as regressed
   limits:
     type: object
     description: caps on input assets; over a cap an asset is refused, or simplified with a warning
