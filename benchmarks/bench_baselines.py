@@ -94,7 +94,7 @@ def main(argv=None):
     out = Path(a.out)
     work, config, pairs = common.gt_work(out, a.steps, a.quick, a.sources)
     resolved = resolve(config)
-    settings = BakeSettings(resolved["bake"]["mode"], resolved["bake"]["size"], resolved["bake"]["gutter"], resolved["bake"]["uv_mode"])
+    settings = BakeSettings.from_section(resolved["bake"])
     size = a.eval_size or (128 if a.quick else 256)
     wall = common.run_snakemake(work, [str(common.gt_prepared(q, work)["network"].relative_to(work)) for q in pairs])
 

@@ -124,7 +124,7 @@ def main(argv=None):
     with st("GLB export (512^2)"):
         export_glb(baked[512], work / "out.glb", read_frame(work / "n.json"))
 
-    settings = BakeSettings(**{k: preset["bake"][k] for k in ("size", "gutter", "uv_mode")}, mode=preset["bake"]["mode"])
+    settings = BakeSettings.from_section(preset["bake"])
     with st("END TO END in process (transfer_raw)"):
         transfer_raw(model, raw, work / "e2e.glb", "network", settings)
     cli = common.measure_command("tritex.cli", ["transfer", str(model_path), str(raw), str(work / "e2e_cli.glb"),

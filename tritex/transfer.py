@@ -193,6 +193,11 @@ class BakeSettings:
     gutter: int = 4
     uv_mode: str = "auto"
 
+    @classmethod
+    def from_section(cls, bake: dict) -> "BakeSettings":
+        """From a resolved config's `bake` section."""
+        return cls(bake["mode"], int(bake["size"]), int(bake["gutter"]), bake["uv_mode"])
+
 
 def bake(mesh: Mesh, color_fn, settings: BakeSettings) -> Mesh:
     if settings.mode == "vertex":
