@@ -33,7 +33,7 @@ from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_fi
 from tritex.train import TrainConfig, train  # noqa: E402
 from tritex.transfer import feature_settings_json, load_model, network_field  # noqa: E402
 
-MESHES = REPO.parent / "shared" / "data" / "meshes"
+MESHES = REPO / "resources" / "meshes"
 SOURCES = {
     "spot": ("quadrupeds/spot_cow.glb", (0, 180, 0)),
     "zebra": ("quadrupeds/quaternius_zebra.glb", (0, 0, 0)),

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tritex.bake import bake_texture, dilate, query_colors, rasterize_uv, xatlas_uvs  # noqa: E402
 from tritex.io import Mesh, load_mesh  # noqa: E402
 
-MESHES = Path("/work/shared/data/meshes")
+MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 
 
 def field(points):

@@ -31,7 +31,7 @@ from tritex.features import FeatureConfig, extract_features  # noqa: E402
 from tritex.features.pca import fit_pca  # noqa: E402
 from tritex.render import albedo  # noqa: E402
 
-MESHES = REPO.parent / "shared" / "data" / "meshes"
+MESHES = REPO / "resources" / "meshes"
 SOURCES = {
     "fish3": "fish/quaternius_fish3.glb",
     "cow": "quadrupeds/quaternius_cow.glb",

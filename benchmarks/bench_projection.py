@@ -21,7 +21,7 @@ from tritex import triplane as tp
 from tritex.io import load_mesh
 from tritex.model import TriTexNet, cpu_model_config, param_groups
 
-MESHES = Path("/work/shared/data/meshes")
+MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 FEATURE_DIMS = 16
 
 

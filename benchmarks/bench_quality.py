@@ -32,7 +32,7 @@ from tritex.deform import make_benchmark  # noqa: E402
 from tritex.evaluate import evaluate_pair, markdown_table  # noqa: E402
 from tritex.transfer import BakeSettings, load_model, transfer_one  # noqa: E402
 
-MESHES = REPO.parent / "shared" / "data" / "meshes"
+MESHES = REPO / "resources" / "meshes"
 SOURCES = {
     "fish3": ("fish/quaternius_fish3.glb", "vertex"),
     "cow": ("quadrupeds/quaternius_cow.glb", "vertex"),

@@ -34,7 +34,7 @@ if str(REPO) not in sys.path:
 from tritex.evaluate import markdown_table  # noqa: E402
 from tritex.io import Mesh, load_mesh, save_glb, write_bytes_atomic  # noqa: E402
 
-MESHES = REPO.parent / "shared" / "data" / "meshes"
+MESHES = REPO / "resources" / "meshes"
 DEMO = REPO / "resources" / "demo"
 BENCH_DIR = REPO / "results" / "bench"
 VENV_BIN = Path(sys.executable).parent

@@ -7,17 +7,17 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_MESHES = REPO.parent / "shared" / "data" / "meshes"
+MESHES = REPO / "resources" / "meshes"
 DEMO = REPO / "resources" / "demo"
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
 def shared_mesh(rel: str) -> Path:
-    """A real mesh from the shared collection beside the checkout (skips the test where it is absent)."""
-    path = SHARED_MESHES / rel
+    """A real mesh from the collection the repo carries (resources/meshes); a missing one fails the test."""
+    path = MESHES / rel
     if not path.exists():
-        pytest.skip(f"shared mesh collection not found at {path}")
+        pytest.fail(f"test mesh missing from the checkout: {path}")
     return path
 
 

@@ -21,7 +21,7 @@ from tritex.bake import (
 from tritex.io import Mesh, load_mesh
 from tritex.render import sample_texture, srgb_to_linear
 
-MESHES = Path("/work/shared/data/meshes")
+MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 Q = 1.0 / 255.0
 
 

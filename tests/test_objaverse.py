@@ -15,7 +15,7 @@ from tritex.config import ConfigError, asset_table, resolve, validate
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = REPO / "config" / "paper_benchmark.yaml"
-SHARED_IDS = REPO.parent / "shared" / "docs" / "paper_benchmark_objaverse_ids.yaml"
+SHARED_IDS = REPO / "tests" / "data" / "paper_benchmark_objaverse_ids.yaml"
 
 UID_A = "31a959e19e85458488d2ebff9ecb9793"
 UID_B = "62b512c628da4b16ba4a82cb0acdbc62"
@@ -270,8 +270,6 @@ def test_paper_config_matches_the_paper_list():
 
 
 def test_paper_config_matches_the_shared_list():
-    if not SHARED_IDS.is_file():
-        pytest.skip(f"shared ID list not found at {SHARED_IDS}")
     shared = yaml.safe_load(SHARED_IDS.read_text())
     cats = load_paper_config()["categories"]
     assert {c: [ov.objaverse_uid(v) for v in s["sources"].values()] for c, s in cats.items()} == shared

@@ -20,7 +20,7 @@ from tritex.render import (
     srgb_to_linear,
 )
 
-MESHES = Path("/work/shared/data/meshes")
+MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 
 
 def _normalized(mesh: Mesh) -> Mesh:
