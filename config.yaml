@@ -13,6 +13,9 @@ categories:
 assets:          # optional per-asset overrides (degrees, applied before normalization)
   spot: {rotate_y: 180}
 
+transfer:        # fmap (the preset's default) writes results/transfer; the network is trained and shown beside it
+  compare: [network]
+
 scenes:          # node-name glob -> category/source; every matched mesh is textured by that model
   farm:
     file: resources/demo/scenes/farm.glb

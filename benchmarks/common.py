@@ -329,11 +329,9 @@ def tiny_model(work: Path, source_path, steps: int, view_bank: int = 12, threads
     Uses the package's own path: normalize, simplify, geometric features, `tritex.train.train`
     without augmented variants, so the checkpoint is the same kind the workflow writes."""
     from tritex.config import resolve
-    from tritex.features import FeatureConfig, extract_features, feature_attrs
-    from tritex.features.store import write_features
+    from tritex.features import FeatureConfig, extract_to_file
     from tritex.mesh import normalize_file, simplify_file
     from tritex.train import TrainConfig, train
-    from tritex.transfer import feature_settings_json
 
     work = Path(work)
     model = work / "model.pt"
@@ -344,9 +342,7 @@ def tiny_model(work: Path, source_path, steps: int, view_bank: int = 12, threads
     normalize_file(source_path, work / "source.glb", work / "source.json", require_appearance=True)
     simplified = simplify_file(work / "source.glb", work / "source_simplified.glb", resolved["simplify"]["faces"])
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
-    feats = extract_features(simplified, fcfg)
-    write_features(work / "source.h5", feats, simplified.vertices, simplified.faces,
-                   feature_attrs(fcfg) | {"settings": feature_settings_json(fcfg)})
+    extract_to_file(simplified, fcfg, work / "source.h5", str(source_path))
     cfg = TrainConfig.from_sections(resolved)
     cfg.steps, cfg.view_bank, cfg.checkpoint_every = steps, view_bank, max(steps, 1)
     train(work / "source.glb", [work / "source.h5"], [], model, cfg, resolved["model"], work / "source.json", "cpu",

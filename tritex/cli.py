@@ -113,17 +113,14 @@ def _features(p):
     p.add_argument("--device", default="auto")
 
     def run(a):
-        from .features import FeatureConfig, extract_features, feature_attrs
-        from .transfer import feature_settings_json as settings_json
-        from .features.store import write_features
+        from .features import FeatureConfig, extract_to_file
         from .io import load_mesh
         from .train import pick_device
 
         cfg = FeatureConfig(backends=a.backend or ["geometric"], weights=_key_values(a.weights), views=a.views,
                             view_size=a.view_size, seed=a.seed, device=str(pick_device(a.device)))
         mesh = load_mesh(a.mesh)
-        feats = extract_features(mesh, cfg)
-        write_features(a.out, feats, mesh.vertices, mesh.faces, feature_attrs(cfg) | {"settings": settings_json(cfg)})
+        feats = extract_to_file(mesh, cfg, a.out, str(a.mesh))
         print(f"features of {a.mesh}: {feats.shape[0]} vertices x {feats.shape[1]} dims ({','.join(cfg.backends)}) -> {a.out}")
 
     return run
@@ -201,19 +198,28 @@ def _train(p):
     return run
 
 
-@command("transfer", "colour prepared or raw targets with a trained model and bake them to GLB in their original frame")
+@command("transfer", "colour prepared or raw targets from a source (a trained model, or its prepared files) and bake them to GLB")
 def _transfer(p):
-    p.add_argument("model", help="model checkpoint from `tritex train`")
+    p.add_argument("model", help="model checkpoint (.pt) for --method network (nn may use one too); for fmap and nn "
+                                 "without a model, the source's normalized GLB (with --source-features)")
     p.add_argument("target", help="target mesh: the raw file, or with --features the normalized GLB")
     p.add_argument("out", help="output GLB")
     p.add_argument("--also", nargs=2, action="append", default=[], metavar=("TARGET", "OUT"),
-                   help="more targets for the same model (loaded once); repeatable")
+                   help="more targets for the same source (loaded once); repeatable")
     p.add_argument("--features", help="the target's feature file (prepared target; needs --frame)")
     p.add_argument("--frame", help="the target's normalization JSON, to map the result back to its original frame")
-    p.add_argument("--method", default="network", choices=["network", "nn"])
+    p.add_argument("--method", default="network", choices=["network", "nn", "fmap"])
+    p.add_argument("--source-mesh", help="the source's normalized textured GLB (when MODEL is a checkpoint)")
+    p.add_argument("--source-features", help="the source's feature file: needed by fmap, nn without a model, and --align auto")
+    p.add_argument("--align", choices=["auto", "none"],
+                   help="auto: align the target to the source's frame first (network, nn); default auto when "
+                        "--source-features is given, else none")
+    p.add_argument("--map", dest="map_in", help="a saved correspondence (`tritex correspond`) to use instead of computing one")
+    p.add_argument("--map-out", help="save the correspondence computed here (prepared targets)")
     p.add_argument("--palette", choices=["source", "none"],
                    help="source: snap the network's colours to a flat-coloured source's own colours; "
                         "none: keep them as regressed (default: the model's preset)")
+    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"], help="simplification budget for raw targets without a model")
     p.add_argument("--bake-mode", default="texture", choices=["texture", "vertex"])
     p.add_argument("--bake-size", type=int, default=512)
     p.add_argument("--gutter", type=int, default=4)
@@ -221,20 +227,70 @@ def _transfer(p):
     p.add_argument("--device", default="auto")
 
     def run(a):
-        from .transfer import BakeSettings, load_model, preset_palette, transfer_one, transfer_raw
+        from .transfer import BakeSettings, SourceAsset, load_model, preset_palette, transfer_one, transfer_raw
 
-        model = load_model(a.model, a.device)
+        is_checkpoint = a.model.endswith(".pt")
+        model = load_model(a.model, a.device) if is_checkpoint else None
+        if model is None and a.method == "network":
+            raise ValueError(f"{a.model}: --method network needs a model checkpoint (.pt)")
+        source_mesh = a.source_mesh or (None if is_checkpoint else a.model)
+        if (a.method == "fmap" or model is None) and not (source_mesh and a.source_features):
+            raise ValueError(f"--method {a.method} needs the source's normalized GLB and --source-features")
+        source = SourceAsset.load(source_mesh, a.source_features) if source_mesh and a.source_features else None
+        align = a.align or ("auto" if a.source_features else "none")
+        if align == "auto" and source is None:
+            raise ValueError("--align auto needs the source's files (--source-mesh with a checkpoint, and --source-features)")
         settings = BakeSettings(a.bake_mode, a.bake_size, a.gutter, a.uv_mode)
-        a.palette = a.palette or preset_palette(model)
+        a.palette = a.palette or (preset_palette(model) if model is not None else "none")
         if a.features:
             if a.also:
                 raise ValueError("--also works with raw targets only; prepared targets run one per call")
-            transfer_one(model, a.target, a.features, a.frame, a.out, a.method, settings, a.palette)
+            transfer_one(model, a.target, a.features, a.frame, a.out, a.method, settings, a.palette, source, align,
+                         a.map_in, a.map_out)
             print(f"transferred {a.model} onto {a.target} ({a.method}) -> {a.out}")
             return
         for target, out in [(a.target, a.out), *a.also]:
-            transfer_raw(model, target, out, a.method, settings, a.palette)
+            transfer_raw(model, target, out, a.method, settings, a.palette, source, align, a.preset)
             print(f"transferred {a.model} onto {target} ({a.method}) -> {out}")
+
+    return run
+
+
+@command("correspond", "dense map of a target onto its source from their feature files (functional maps), HDF5")
+def _correspond(p):
+    p.add_argument("source_features", help="the source's feature file (with its spectral group)")
+    p.add_argument("target_features", help="the target's feature file")
+    p.add_argument("out", help="output map HDF5 (results/maps/{category}/{source}/{target}.h5)")
+
+    def run(a):
+        from .correspond import write_map
+        from .features.store import read_features
+        from .transfer import correspondence
+
+        dense = correspondence(read_features(a.source_features), read_features(a.target_features),
+                               a.source_features, a.target_features)
+        write_map(a.out, dense)
+        print(f"map of {a.target_features} onto {a.source_features}: start {dense.start}, "
+              f"{100 * dense.torn:.1f}% edges torn -> {a.out}")
+
+    return run
+
+
+@command("map-picture", "PNG of a correspondence: the target painted with the source surface coordinates it maps to, beside the source")
+def _map_picture(p):
+    p.add_argument("source", help="the source's normalized GLB")
+    p.add_argument("target", help="the target's normalized GLB")
+    p.add_argument("source_features", help="the source's feature file")
+    p.add_argument("target_features", help="the target's feature file")
+    p.add_argument("map", help="the map file")
+    p.add_argument("out", help="output PNG")
+    p.add_argument("--size", type=int, default=256)
+
+    def run(a):
+        from .report import map_picture
+
+        map_picture(a.source, a.target, a.source_features, a.target_features, a.map, a.out, a.size)
+        print(f"map picture of {a.map} -> {a.out}")
 
     return run
 
@@ -244,7 +300,7 @@ def _run(p):
     p.add_argument("--source", required=True, help="the textured source mesh")
     p.add_argument("--target", nargs="+", required=True, help="one or more target meshes")
     p.add_argument("--out", required=True, help="output directory: DIR/<target stem>.glb, caches in DIR/results")
-    p.add_argument("--method", default="network", choices=["network", "nn"])
+    p.add_argument("--method", choices=["network", "nn", "fmap"], help="colour field (default: the preset's)")
     p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
     p.add_argument("--cores", type=int, default=2)
     p.add_argument("--settings", default="{}", help='JSON of config sections to override, e.g. \'{"train": {"steps": 500}}\'')

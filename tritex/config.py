@@ -40,7 +40,7 @@ CPU_PRESET: dict[str, dict] = {
         "device": "auto",
     },
     "bake": {"size": 512, "mode": "texture", "gutter": 4, "uv_mode": "auto"},
-    "transfer": {"method": "network", "palette": "source"},
+    "transfer": {"method": "fmap", "compare": [], "align": "auto", "palette": "source"},
     "evaluation": {"size": 256, "inception_weights": "", "clip_weights": "", "ground_truth": {}},
     "limits": {"max_faces": 1000000, "max_texture_size": 8192, "max_file_mb": 512, "on_exceed": "refuse"},
 }
@@ -61,7 +61,7 @@ PAPER_CHANGES: dict[str, dict] = {
         "appearance_weight": 1.0,
     },
     "bake": {"size": 1024, "gutter": 8},
-    "transfer": {"palette": "none"},
+    "transfer": {"method": "network", "palette": "none"},
 }
 
 

@@ -140,6 +140,12 @@ def small_rotation(mesh: Mesh, max_deg: float = 10.0, seed: int = 0) -> Mesh:
     return _moved(mesh, (mesh.vertices - centre) @ rot.T + centre)
 
 
+def rotated_bend(mesh: Mesh, angle_deg: float = 30.0, max_deg: float = 180.0, seed: int = 0) -> Mesh:
+    """`bend`, then `small_rotation` by up to `max_deg`: a deformed target in another orientation,
+    to compare with the same bend unrotated."""
+    return small_rotation(bend(mesh, angle_deg), max_deg, seed)
+
+
 # ---------------------------------------------------------------------------------------------
 # remeshing
 
@@ -322,6 +328,7 @@ DEFORMATIONS = {
     "bend": bend,
     "remesh": remesh,
     "rotate": small_rotation,
+    "bend_rotate": rotated_bend,
 }
 
 

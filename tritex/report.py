@@ -129,6 +129,33 @@ def feature_picture(features_h5, out_png, size: int = 256) -> np.ndarray:
     return image
 
 
+def surface_colours(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Positions as colours: each axis of `reference`'s bounding box spread over one of R, G, B."""
+    lo, hi = reference.min(axis=0), reference.max(axis=0)
+    return np.clip((np.asarray(points) - lo) / np.maximum(hi - lo, 1e-12), 0, 1).astype(np.float32)
+
+
+def map_picture(source_glb, target_glb, source_h5, target_h5, map_h5, out_png, size: int = 256) -> np.ndarray:
+    """The correspondence at a glance: the source painted with its own surface coordinates (top) and
+    the target painted with the source coordinates each of its points maps to (bottom), from the
+    feature views. A part that lands on the matching part has the matching colour."""
+    from tritex.features.store import read_features
+    from tritex.transfer import SourceAsset, load_dense_map, mapped_points
+
+    source = SourceAsset.load(source_glb, source_h5)
+    target_features = read_features(target_h5)
+    target = load_mesh(target_glb)
+    dense = load_dense_map(map_h5, source, target_features)
+    source_colours = surface_colours(source.mesh.vertices, source.mesh.vertices)
+    target_colours = surface_colours(mapped_points(dense, target_features, target.vertices), source.mesh.vertices)
+    names = ["front", "side", "three-quarter"]
+    top = render_views(source.mesh.bare(), FEATURE_VIEWS, size, source_colours, [f"source {n}" for n in names])
+    bottom = render_views(target.bare(), FEATURE_VIEWS, size, target_colours, [f"target {n}" for n in names])
+    image = np.concatenate([top, bottom], axis=0)
+    _save_png(image, out_png)
+    return image
+
+
 def scene_views(glb_path, out_png, size: int = 384) -> np.ndarray:
     """A whole scene (node transforms applied, every part with its own appearance) from two
     raised three-quarter views, front and back. Writes (size, 2 * size) PNG; returns the image."""

@@ -293,14 +293,14 @@ def surface_samples(vertices, faces, features, count: int, seed: int = 0):
 NN_SAMPLES = 30000
 
 
-def nn_reference(source_mesh, variant: Variant, count: int = NN_SAMPLES, seed: int = 0) -> dict:
-    """Colours at dense samples of the simplified source, for the nearest-neighbour-in-feature baseline."""
-    import trimesh
+def reference_colours(source_mesh, vertices, faces, features, count: int = NN_SAMPLES, seed: int = 0) -> dict:
+    """Colours of the full-resolution source at dense samples of a feature mesh, with their features:
+    the reference of the nearest-neighbour-in-feature baseline."""
+    from .features.spectral import locate
 
-    points, feats = surface_samples(variant.vertices, variant.faces, variant.features, count, seed)
-    tm = trimesh.Trimesh(source_mesh.vertices, source_mesh.faces, process=False)
-    closest, _, face = trimesh.proximity.closest_point(tm, points)
-    bary = trimesh.triangles.points_to_barycentric(tm.triangles[face], closest)
+    points, feats = surface_samples(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
+                                    np.asarray(features, np.float32), count, seed)
+    face, bary = locate(source_mesh.vertices, source_mesh.faces, points)
     return {
         "features": feats.astype(np.float32),
         "colors": albedo(source_mesh, face, bary).astype(np.float32),
@@ -308,6 +308,11 @@ def nn_reference(source_mesh, variant: Variant, count: int = NN_SAMPLES, seed: i
         "samples": count,
         "seed": seed,
     }
+
+
+def nn_reference(source_mesh, variant: Variant, count: int = NN_SAMPLES, seed: int = 0) -> dict:
+    """The checkpoint's nn reference: the source variant's features in the model's PCA."""
+    return reference_colours(source_mesh, variant.vertices, variant.faces, variant.features, count, seed)
 
 
 def save_checkpoint(path, payload: dict) -> None:

@@ -1,9 +1,13 @@
 """Transfer: a trained source model colours a target from the target's own features.
 
-Two colour fields share one interface, so they can always be compared:
+Three colour fields share one interface, so they can always be compared:
 - `network`: the target's features -> the model's PCA -> triplane -> one network pass -> MLP at points;
-- `nn` (the paper's "w/o network" baseline): each point takes the colour of the source vertex
-  nearest in feature space.
+- `nn` (the paper's "w/o network" baseline): each point takes the colour of the source sample
+  nearest in feature space (from the source's own files, or the reference a checkpoint carries);
+- `fmap`: each point is pulled back through a dense correspondence (`tritex.correspond`) onto
+  the source's full-resolution surface and takes the source's own texel there.
+`network` and `nn` can first align the target to the source's frame (`align="auto"`), with
+the similarity fit of the correspondence, so a target need not face the way its source does.
 The network's field can be snapped to a flat-coloured source's palette (`palette="source"`), so
 a transfer only ever uses colours the source has.
 A field is a function from points in the target's normalized frame to display sRGB colours.
@@ -20,7 +24,8 @@ import numpy as np
 import torch
 
 from .bake import bake_texture, bake_vertex_colors, export_glb
-from .features import FeatureConfig, extract_features, feature_attrs
+from .features import FeatureConfig, extract_features, extract_to_file, feature_attrs
+from .features import settings_json as feature_settings_json
 from .features.pca import PCA
 from .features.store import FeatureFile, read_features
 from .io import Mesh, MeshError, load_mesh
@@ -28,7 +33,10 @@ from .model import ModelConfig, TriTexNet
 from .train import load_checkpoint, pick_device
 from .triplane import project
 
-METHODS = ("network", "nn")
+METHODS = ("network", "nn", "fmap")
+ALIGN_MODES = ("auto", "none")
+# An alignment closer to the identity than this is not applied (the features would not change).
+ALIGN_TOLERANCE = {"degrees": 1.0, "scale": 0.01, "shift": 0.005}
 
 
 @dataclass
@@ -89,23 +97,21 @@ def network_field(model: LoadedModel, features: FeatureFile, batch_size: int = 6
     return color_fn
 
 
-def nn_field(model: LoadedModel, features: FeatureFile):
-    """Each point takes the colour of the source sample nearest in feature space.
+def nearest_in_features(reference: dict, target_features: np.ndarray, features: FeatureFile):
+    """Each query point takes the colour of the reference sample nearest in feature space.
 
-    The target is sampled like the source was (its vertices plus dense surface samples with
+    The target is sampled like the reference was (its vertices plus dense surface samples with
     interpolated features); a query point takes the colour of its nearest target sample.
     """
     from scipy.spatial import cKDTree
 
     from .train import surface_samples
 
-    ref = model.checkpoint["nn"]
-    source_tree = cKDTree(np.asarray(ref["features"], np.float32))
-    source_colors = np.asarray(ref["colors"], np.float32)
-    reduced = model.pca.apply(features.features).astype(np.float32)
+    source_tree = cKDTree(np.asarray(reference["features"], np.float32))
+    source_colors = np.asarray(reference["colors"], np.float32)
     points, feats = surface_samples(
-        np.asarray(features.vertices, np.float64), np.asarray(features.faces, np.int64), reduced,
-        int(ref.get("samples", 0)), int(ref.get("seed", 0)),
+        np.asarray(features.vertices, np.float64), np.asarray(features.faces, np.int64),
+        np.asarray(target_features, np.float32), int(reference.get("samples", 0)), int(reference.get("seed", 0)),
     )
     sample_colors = source_colors[source_tree.query(feats)[1]]
     geometry_tree = cKDTree(points)
@@ -114,6 +120,36 @@ def nn_field(model: LoadedModel, features: FeatureFile):
         return sample_colors[geometry_tree.query(np.asarray(query, np.float64))[1]]
 
     return color_fn
+
+
+def nn_field(model: LoadedModel, features: FeatureFile):
+    """The nn baseline from the reference a checkpoint carries (features in the model's PCA)."""
+    return nearest_in_features(model.checkpoint["nn"], model.pca.apply(features.features), features)
+
+
+@dataclass
+class SourceAsset:
+    """What the copying methods need of a source: its textured normalized mesh and its feature file."""
+
+    mesh: Mesh
+    features: FeatureFile
+    path: str  # the feature file, for messages
+
+    @classmethod
+    def load(cls, normalized_glb, features_h5) -> "SourceAsset":
+        return cls(load_mesh(normalized_glb), read_features(features_h5), str(features_h5))
+
+    def nn_reference(self) -> dict:
+        """Colours of the full-resolution source at dense samples of its feature mesh (raw features)."""
+        from .train import NN_SAMPLES, reference_colours
+
+        return reference_colours(self.mesh, self.features.vertices, self.features.faces, self.features.features,
+                                 NN_SAMPLES, 0)
+
+
+def source_nn_field(source: SourceAsset, features: FeatureFile):
+    """The nn baseline from the source's own files: no model, no PCA."""
+    return nearest_in_features(source.nn_reference(), features.features, features)
 
 
 PALETTES = ("source", "none")
@@ -153,25 +189,150 @@ def palette_snapped(color_fn, palette: np.ndarray):
     return snapped
 
 
-def colour_field(model: LoadedModel, features: FeatureFile, method: str = "network", palette: str = "none"):
+def colour_field(model: LoadedModel | None, features: FeatureFile, method: str = "network", palette: str = "none",
+                 source: SourceAsset | None = None, dense=None, path="<target>"):
     """The colour field of `method`; palette "source" snaps the network's colours to a flat-coloured source's.
 
     The network regresses colours, so where it is unsure it outputs averages the source never
     had: blur at colour boundaries and a washed-out histogram. Snapping keeps where the network
     puts each colour and takes the colour itself from the source. It applies when the source has
-    few distinct colours (`source_palette`); the nn baseline already returns source colours.
+    few distinct colours (`source_palette`); nn and fmap already return source colours.
+    `nn` uses the source's own files when `source` is given, else the model's reference; `fmap`
+    needs `source` and the dense map `dense` (computed here when None).
     """
     if palette not in PALETTES:
         raise ValueError(f"unknown palette {palette!r}; choose one of {', '.join(PALETTES)}")
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if method in ("fmap", "nn") and source is None and (method == "fmap" or model is None):
+        raise ValueError(f"method {method!r} needs the source's normalized mesh and feature file")
     if method == "network":
+        if model is None:
+            raise ValueError("method 'network' needs a trained model checkpoint")
         field = network_field(model, features)
         colors = source_palette(model.checkpoint["nn"]["colors"]) if palette == "source" else None
         if colors is not None:
             field = palette_snapped(field, colors)
         return field
     if method == "nn":
-        return nn_field(model, features)
-    raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        return source_nn_field(source, features) if source is not None else nn_field(model, features)
+    if source.features.spectral is None or features.spectral is None:
+        missing = source.path if source.features.spectral is None else path
+        _warn(f"{missing}: no Laplacian spectrum, so no correspondence; fmap falls back to nn (nearest in feature space)")
+        return source_nn_field(source, features)
+    if dense is None:
+        dense = correspondence(source.features, features, source.path, path)
+    return fmap_field(source, features, dense)
+
+
+def _warn(message: str) -> None:
+    import sys
+
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def correspondence(source: FeatureFile, target: FeatureFile, source_path="<source>", target_path="<target>", settings=None):
+    """The dense map of `target` onto `source` from their feature files (`tritex.correspond`)."""
+    from .correspond import MapSettings, descriptors, fit_map
+
+    for key in ("backend", "config_hash"):
+        if str(source.attrs.get(key)) != str(target.attrs.get(key)):
+            raise MeshError(target_path, f"features were made with {key}={target.attrs.get(key)!r} but the source's "
+                                         f"({source_path}) with {source.attrs.get(key)!r}; recompute them with the same settings")
+    src_spec, tgt_spec = source.require_spectral(source_path), target.require_spectral(target_path)
+    dense = fit_map(src_spec, descriptors(source.features, source.channels, src_spec),
+                    tgt_spec, descriptors(target.features, target.channels, tgt_spec), settings or MapSettings())
+    if tgt_spec.shells > 1:
+        dense.warnings.append(
+            f"the target has {tgt_spec.shells} separate pieces; the map covers the largest "
+            f"({100 * tgt_spec.coverage:.0f}% of the area), the others take the nearest source point after alignment")
+    for w in dense.warnings:
+        _warn(f"{target_path}: {w}")
+    return dense
+
+
+def mapped_points(dense, features: FeatureFile, points: np.ndarray) -> np.ndarray:
+    """Source points (normalized source frame) for points on the target (its normalized frame).
+
+    Points on the mapped shell are pulled back through the map; points on other target pieces
+    (eyes, fins as separate shells) take the map's similarity alignment, so they land on the
+    nearest source surface.
+    """
+    from .correspond import apply, pull_back
+    from .features.spectral import locate
+
+    points = np.asarray(points, np.float64)
+    mapped = apply(dense.target_to_source, points)
+    if len(points):
+        on_shell = features.spectral.shell_faces[locate(features.vertices, features.faces, points)[0]]
+        mapped[on_shell] = pull_back(dense, features.spectral, points[on_shell])
+    return mapped
+
+
+def fmap_field(source: SourceAsset, features: FeatureFile, dense):
+    """Query points pulled back through the map onto the full-resolution source, which gives their texel.
+
+    A target of several pieces is mapped on its largest; points on the others (arms, eyes, fins
+    as separate shells) take the nn baseline, on the target aligned to the source's frame by the
+    map's similarity fit. (Taking the source texel nearest the aligned point instead was
+    measured worse on the bent Kenney character, whose arms pass near its body.)
+    """
+    from .features.spectral import locate
+    from .render import albedo
+
+    shell = features.spectral.shell_faces
+    off_shell = None
+    if not shell.all():
+        cfg = feature_config_from_settings(source.features.attrs, source.path, "cpu")
+        aligned, transform = aligned_target(features, dense, cfg)
+        off_shell = in_source_frame(source_nn_field(source, aligned), transform)
+
+    def color_fn(points: np.ndarray) -> np.ndarray:
+        points = np.asarray(points, np.float64)
+        face, bary = locate(source.mesh.vertices, source.mesh.faces, mapped_points(dense, features, points))
+        colours = albedo(source.mesh, face, bary).astype(np.float32)
+        if off_shell is not None and len(points):
+            outside = ~shell[locate(features.vertices, features.faces, points)[0]]
+            if outside.any():
+                colours[outside] = off_shell(points[outside])
+        return colours
+
+    return color_fn
+
+
+def alignment_needed(transform: np.ndarray) -> bool:
+    from .correspond import rotation_angle_deg
+
+    scale = float(np.cbrt(abs(np.linalg.det(transform[:3, :3]))))
+    return (rotation_angle_deg(transform) > ALIGN_TOLERANCE["degrees"] or abs(scale - 1) > ALIGN_TOLERANCE["scale"]
+            or float(np.linalg.norm(transform[:3, 3])) > ALIGN_TOLERANCE["shift"])
+
+
+def aligned_target(features: FeatureFile, dense, cfg: FeatureConfig):
+    """The target's feature file recomputed in its source's frame, and the transform used (None: not needed).
+
+    Frame-dependent features (normals, positions, views) change with the frame, so they are
+    extracted again on the moved mesh; the network and nn then see the target as the source stands.
+    """
+    from .correspond import apply
+    from .features import channel_names, spectrum_or_warning
+
+    transform = dense.target_to_source
+    if not alignment_needed(transform):
+        return features, None
+    moved = Mesh(apply(transform, features.vertices).astype(np.float32), np.asarray(features.faces))
+    feats = extract_features(moved, cfg, spectral=spectrum_or_warning(moved, cfg, "<aligned target>"))
+    attrs = dict(features.attrs) | {"channels": json.dumps(channel_names(cfg, feats.shape[1]))}
+    return FeatureFile(feats, moved.vertices, moved.faces, attrs, features.spectral), transform
+
+
+def in_source_frame(color_fn, transform):
+    """A field over the aligned target, queried with points of the target's own normalized frame."""
+    if transform is None:
+        return color_fn
+    from .correspond import apply
+
+    return lambda points: color_fn(apply(transform, points))
 
 
 def read_frame(path) -> np.ndarray:
@@ -207,8 +368,22 @@ def bake(mesh: Mesh, color_fn, settings: BakeSettings) -> Mesh:
     raise ValueError(f"unknown bake mode {settings.mode!r} (texture or vertex)")
 
 
+def load_dense_map(map_h5, source: SourceAsset | None, features: FeatureFile):
+    """A saved map, checked against the spectra it claims to connect."""
+    from .correspond import read_map
+
+    dense = read_map(map_h5)
+    target = features.spectral
+    if target is None or len(dense.target_vertices) != len(target.vertices):
+        raise MeshError(map_h5, "the map was made for another target mesh; recompute it with `tritex correspond`")
+    if source is not None and source.features.spectral is not None:
+        if dense.source_face.size and dense.source_face.max() >= len(source.features.spectral.faces):
+            raise MeshError(map_h5, "the map points at faces the source does not have; recompute it with `tritex correspond`")
+    return dense
+
+
 def transfer_one(
-    model: LoadedModel,
+    model: LoadedModel | None,
     normalized_glb,
     features_h5,
     frame_json,
@@ -216,48 +391,83 @@ def transfer_one(
     method: str = "network",
     settings: BakeSettings = BakeSettings(),
     palette: str = "none",
+    source: SourceAsset | None = None,
+    align: str = "none",
+    map_h5=None,
+    map_out=None,
 ) -> Mesh:
-    """Colour one prepared target and write it as GLB in the target's original frame."""
+    """Colour one prepared target and write it as GLB in the target's original frame.
+
+    `source` (the prepared source) serves nn without a model, fmap, and `align="auto"`;
+    `map_h5` is a saved correspondence (else it is computed when needed), `map_out` saves it.
+    """
+    if align not in ALIGN_MODES:
+        raise ValueError(f"unknown align mode {align!r}; choose one of {', '.join(ALIGN_MODES)}")
     features = read_features(features_h5)
-    check_features_match(model, features, features_h5)
+    if model is not None:
+        check_features_match(model, features, features_h5)
     mesh = load_mesh(normalized_glb)
     to_original = read_frame(frame_json) if frame_json else None
-    baked = bake(mesh, colour_field(model, features, method, palette), settings)
+    wants_map = method == "fmap" or (align == "auto" and source is not None)
+    dense = None
+    if map_h5:
+        dense = load_dense_map(map_h5, source, features)
+    elif wants_map and source is not None and source.features.spectral is not None and features.spectral is not None:
+        dense = correspondence(source.features, features, source.path, features_h5)
+    if map_out and dense is not None:
+        from .correspond import write_map
+
+        write_map(map_out, dense)
+    transform = None
+    if align == "auto" and method != "fmap":
+        if dense is None:
+            _warn(f"{features_h5}: no correspondence to align with (needs the source's feature file and both spectra); "
+                  "transferring in the target's own frame")
+        else:
+            fcfg = feature_config_from_model(model, str(model.device)) if model is not None else \
+                feature_config_from_settings(source.features.attrs, source.path, "cpu")
+            features, transform = aligned_target(features, dense, fcfg)
+    field = colour_field(model, features, method, palette, source, dense, features_h5)
+    baked = bake(mesh, in_source_frame(field, transform), settings)
     export_glb(baked, out_glb, to_original)
     return baked
 
 
-def feature_settings_json(cfg: FeatureConfig) -> str:
-    """The feature settings stored in each HDF5 file, so a raw target can be described the same way."""
-    d = asdict(cfg)
-    d.pop("device")
-    return json.dumps(d, sort_keys=True, default=list)
-
-
-def feature_config_from_model(model: LoadedModel, device: str) -> FeatureConfig:
-    attrs = model.checkpoint.get("features") or {}
+def feature_config_from_settings(attrs: dict, path, device: str) -> FeatureConfig:
+    """The FeatureConfig recorded in a feature file's or a checkpoint's `settings` (JSON)."""
     if "settings" not in attrs:
-        raise MeshError(model.path, "the model does not record its feature settings; transfer prepared targets with --features")
-    settings = json.loads(attrs["settings"])
+        raise MeshError(path, "no feature settings recorded; transfer prepared targets with --features")
+    try:
+        settings = json.loads(attrs["settings"])
+    except (TypeError, ValueError):
+        raise MeshError(path, "its feature settings are not valid JSON") from None
     fields = FeatureConfig.__dataclass_fields__
     return FeatureConfig(**{k: (tuple(v) if isinstance(v, list) and k != "backends" else v) for k, v in settings.items() if k in fields}, device=device)
 
 
-def transfer_raw(model: LoadedModel, target, out_glb, method: str = "network", settings: BakeSettings = BakeSettings(),
-                 palette: str = "none") -> Mesh:
-    """The whole per-target chain for a raw file: normalize, simplify, features, field, bake, export."""
-    from .config import resolve
-    from .features.store import write_features
+def feature_config_from_model(model: LoadedModel, device: str) -> FeatureConfig:
+    return feature_config_from_settings(model.checkpoint.get("features") or {}, model.path, device)
+
+
+def prepare_raw(target, folder: Path, faces: int, fcfg: FeatureConfig) -> tuple[Path, Path, Path]:
+    """normalize, simplify and features of a raw target into `folder`: (normalized GLB, features, frame JSON)."""
     from .mesh import normalize_file, simplify_file
 
-    faces = resolve({"preset": model.checkpoint.get("preset", "cpu")})["simplify"]["faces"]
-    fcfg = feature_config_from_model(model, str(model.device))
+    normalize_file(target, folder / "normalized.glb", folder / "frame.json")
+    simplified = simplify_file(folder / "normalized.glb", folder / "simplified.glb", faces)
+    extract_to_file(simplified, fcfg, folder / "features.h5", str(target))
+    return folder / "normalized.glb", folder / "features.h5", folder / "frame.json"
+
+
+def transfer_raw(model: LoadedModel | None, target, out_glb, method: str = "network", settings: BakeSettings = BakeSettings(),
+                 palette: str = "none", source: SourceAsset | None = None, align: str = "none", preset: str = "cpu") -> Mesh:
+    """The whole per-target chain for a raw file: normalize, simplify, features, field, bake, export."""
+    from .config import resolve
+
+    preset = model.checkpoint.get("preset", preset) if model is not None else preset
+    faces = resolve({"preset": preset})["simplify"]["faces"]
+    fcfg = feature_config_from_model(model, str(model.device)) if model is not None else \
+        feature_config_from_settings(source.features.attrs, source.path, "cpu")
     with tempfile.TemporaryDirectory(prefix="tritex-transfer-") as tmp:
-        tmp = Path(tmp)
-        normalize_file(target, tmp / "normalized.glb", tmp / "frame.json")
-        simplified = simplify_file(tmp / "normalized.glb", tmp / "simplified.glb", faces)
-        feats = extract_features(simplified, fcfg)
-        write_features(tmp / "features.h5", feats, simplified.vertices, simplified.faces,
-                       feature_attrs(fcfg) | {"settings": feature_settings_json(fcfg)})
-        return transfer_one(model, tmp / "normalized.glb", tmp / "features.h5", tmp / "frame.json", out_glb, method, settings,
-                            palette)
+        prepared = prepare_raw(target, Path(tmp), faces, fcfg)
+        return transfer_one(model, *prepared, out_glb, method, settings, palette, source, align)

@@ -40,6 +40,8 @@ class FeatureConfig:
     seed: int = 0
     device: str = "cpu"
     eig_pairs: int = 64  # Laplacian eigenpairs for HKS / WKS
+    spectral_pairs: int = 160  # eigenpairs stored for the correspondence (ZoomOut needs 100+)
+    spectral_min_vertices: int = 1000  # low-poly meshes are refined to this before the spectrum
     # geometric
     hks_scales: int = 8
     wks_scales: int = 8
@@ -109,10 +111,10 @@ def weights_dir(cfg: FeatureConfig, key: str, backend: str) -> Path:
     )
 
 
-def _geometric(mesh: Mesh, cfg: FeatureConfig) -> np.ndarray:
+def _geometric(mesh: Mesh, cfg: FeatureConfig, spectral=None) -> np.ndarray:
     from .geometric import geometric_features
 
-    return geometric_features(mesh, cfg)
+    return geometric_features(mesh, cfg, spectral)
 
 
 def _multiview(mesh: Mesh, cfg: FeatureConfig) -> np.ndarray:
@@ -142,8 +144,12 @@ REGISTRY = {"geometric": _geometric, "multiview": _multiview, "dino": _dino, "di
 VIEW_BACKENDS = ("multiview", "dino", "diff3f")
 
 
-def extract_features(mesh: Mesh, cfg: FeatureConfig | None = None, backends: list[str] | None = None) -> np.ndarray:
-    """(V, D) float32 features of `mesh`: the backends of `cfg` (or `backends`) concatenated in order."""
+def extract_features(mesh: Mesh, cfg: FeatureConfig | None = None, backends: list[str] | None = None,
+                     spectral=None) -> np.ndarray:
+    """(V, D) float32 features of `mesh`: the backends of `cfg` (or `backends`) concatenated in order.
+
+    `spectral` (the mesh's `features.spectral.Spectral`) lends the geometric backend its eigenpairs.
+    """
     cfg = FeatureConfig() if cfg is None else cfg
     names = list(cfg.backends if backends is None else backends)
     if not names:
@@ -155,13 +161,71 @@ def extract_features(mesh: Mesh, cfg: FeatureConfig | None = None, backends: lis
         raise ValueError("cannot compute features of a mesh with no vertices or faces")
     parts = []
     for name in names:
-        f = np.asarray(REGISTRY[name](mesh, cfg), np.float32)
+        f = np.asarray(REGISTRY[name](mesh, cfg, spectral) if name == "geometric" else REGISTRY[name](mesh, cfg), np.float32)
         if f.ndim != 2 or f.shape[0] != len(mesh.vertices):
             raise ValueError(f"backend {name!r} returned shape {f.shape}, expected ({len(mesh.vertices)}, d)")
         if not np.isfinite(f).all():
             raise ValueError(f"backend {name!r} produced non-finite features")
         parts.append(f)
     return np.concatenate(parts, axis=1)
+
+
+def channel_names(cfg: FeatureConfig, width: int, backends: list[str] | None = None) -> list[str]:
+    """A name per feature column: the geometric backend's own names, `<backend><i>` for the rest.
+
+    The geometric block has a known width; one other backend takes the remaining columns. With
+    several backends of unknown width the columns are named `feature<i>`.
+    """
+    from .geometric import channel_names as geometric_names
+
+    names = list(cfg.backends if backends is None else backends)
+    geometric = geometric_names(cfg)
+    others = [n for n in names if n != "geometric"]
+    rest = width - len(geometric) * (len(names) - len(others))
+    if len(others) > 1 or rest < 0:
+        return [f"feature{i}" for i in range(width)]
+    out = []
+    for name in names:
+        out += geometric if name == "geometric" else [f"{name}{i}" for i in range(rest)]
+    return out
+
+
+# Geometric channels that depend on the mesh's frame (not intrinsic to its surface).
+FRAME_CHANNELS = ("normal_x", "normal_y", "normal_z", "x", "y", "z")
+
+
+def settings_json(cfg: FeatureConfig) -> str:
+    """The feature settings stored in each HDF5 file, so a raw target can be described the same way."""
+    d = asdict(cfg)
+    d.pop("device")
+    return json.dumps(d, sort_keys=True, default=list)
+
+
+def spectrum_or_warning(mesh: Mesh, cfg: FeatureConfig, label: str):
+    """The mesh's spectrum, or None with a one-line warning: features still work without one,
+    and the correspondence falls back to the nearest neighbour in feature space."""
+    import sys
+
+    from .spectral import compute_spectral
+
+    try:
+        return compute_spectral(mesh.vertices, mesh.faces, cfg.spectral_pairs, cfg.spectral_min_vertices, cfg.seed)
+    except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
+        print(f"warning: {label}: no Laplacian spectrum ({exc}); correspondence on this mesh falls back to "
+              "nearest neighbours in feature space", file=sys.stderr)
+        return None
+
+
+def extract_to_file(mesh: Mesh, cfg: FeatureConfig, out, label: str = "<mesh>") -> np.ndarray:
+    """Features and spectrum of `mesh` written to one HDF5 file (the features stage)."""
+    from .store import write_features
+
+    spectral = spectrum_or_warning(mesh, cfg, label)
+    feats = extract_features(mesh, cfg, spectral=spectral)
+    attrs = feature_attrs(cfg) | {"settings": settings_json(cfg),
+                                  "channels": json.dumps(channel_names(cfg, feats.shape[1]))}
+    write_features(out, feats, mesh.vertices, mesh.faces, attrs, spectral)
+    return feats
 
 
 def config_hash(cfg: FeatureConfig, backends: list[str] | None = None) -> str:
@@ -190,7 +254,9 @@ __all__ = [
     "REGISTRY",
     "WEIGHT_SOURCES",
     "config_hash",
+    "channel_names",
     "extract_features",
+    "extract_to_file",
     "feature_attrs",
     "weights_dir",
 ]

@@ -244,8 +244,14 @@ def thickness(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, n_ra
 # the backend
 
 
-def geometric_features(mesh, cfg) -> np.ndarray:
-    """(V, 26 by default) float32 geometric descriptors of `mesh`; see the module docstring."""
+def geometric_features(mesh, cfg, spectral=None) -> np.ndarray:
+    """(V, 26 by default) float32 geometric descriptors of `mesh`; see the module docstring.
+
+    `spectral` (`tritex.features.spectral.Spectral` of the same mesh) lends its eigenpairs
+    when it was solved on this very mesh, so the eigenproblem is solved once per mesh.
+    """
+    from .spectral import reusable_eigenpairs
+
     welded, wfaces, index = weld(mesh.vertices, mesh.faces)
     if len(wfaces) == 0:
         raise ValueError("mesh has no non-degenerate faces after welding duplicate vertices")
@@ -260,7 +266,8 @@ def geometric_features(mesh, cfg) -> np.ndarray:
     size = np.sqrt(max(areas.sum(), 1e-300))
     radii = [s * size for s in cfg.curvature_scales]
 
-    evals, evecs = eigenpairs(L, M, cfg.eig_pairs, cfg.seed)
+    reused = reusable_eigenpairs(spectral, len(verts), cfg.eig_pairs)
+    evals, evecs = reused if reused is not None else eigenpairs(L, M, cfg.eig_pairs, cfg.seed)
     hks = heat_kernel_signature(evals, evecs, cfg.hks_scales)
     wks = wave_kernel_signature(evals, evecs, cfg.wks_scales)
     curvature = diffuse(L, M, mean_curvature(L, M, verts, normals), radii)

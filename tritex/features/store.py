@@ -4,7 +4,8 @@ Layout (the pipeline's contract):
   dataset features  [V, D] float16   (contiguous: features do not compress)
   dataset vertices  [V, 3] float32
   dataset faces     [F, 3] int32
-  attrs backend (comma-joined names), version, dims (D), views, config_hash
+  attrs backend (comma-joined names), version, dims (D), views, config_hash, channels (JSON names)
+  group spectral    the Laplacian spectrum of the mesh (`tritex.features.spectral`)
 Files are written to a temporary name and renamed, so a crash never leaves a partial file.
 """
 
@@ -17,6 +18,8 @@ import numpy as np
 
 from tritex.io import MeshError, atomic_path
 
+from .spectral import Spectral, read_spectral, write_spectral
+
 REQUIRED_ATTRS = ("backend", "views", "config_hash")
 FLOAT16_MAX = float(np.finfo(np.float16).max)
 
@@ -27,6 +30,25 @@ class FeatureFile:
     vertices: np.ndarray  # (V, 3) float32
     faces: np.ndarray  # (F, 3) int32
     attrs: dict
+    spectral: Spectral | None = None
+
+    @property
+    def channels(self) -> list[str]:
+        """Column names (stored since the spectral group was added; generic for older files)."""
+        import json
+
+        try:
+            names = json.loads(self.attrs.get("channels", "[]"))
+        except (TypeError, ValueError):
+            names = []
+        ok = isinstance(names, list) and len(names) == self.features.shape[1]
+        return [str(n) for n in names] if ok else [f"feature{i}" for i in range(self.features.shape[1])]
+
+    def require_spectral(self, path) -> Spectral:
+        if self.spectral is None:
+            raise MeshError(path, "feature file has no spectral group (made before correspondence existed); "
+                                  "recompute it with `tritex features`")
+        return self.spectral
 
 
 def _version() -> str:
@@ -38,9 +60,10 @@ def _version() -> str:
         return "0"
 
 
-def write_features(path, features, vertices, faces, attrs: dict) -> None:
+def write_features(path, features, vertices, faces, attrs: dict, spectral: Spectral | None = None) -> None:
     """Write one feature file atomically. `attrs` must hold backend, views and config_hash
-    (e.g. `tritex.features.feature_attrs(cfg)`); version and dims are filled in here."""
+    (e.g. `tritex.features.feature_attrs(cfg)`); version and dims are filled in here.
+    `spectral` (the mesh's spectrum) goes into the `spectral` group."""
     features = np.asarray(features)
     vertices = np.asarray(vertices)
     faces = np.asarray(faces)
@@ -69,6 +92,8 @@ def write_features(path, features, vertices, faces, attrs: dict) -> None:
             f.create_dataset("faces", data=faces.astype(np.int32))
             for key, value in meta.items():
                 f.attrs[key] = value
+            if spectral is not None:
+                write_spectral(f, spectral)
 
 
 def _plain(value):
@@ -96,6 +121,10 @@ def read_features(path) -> FeatureFile:
             vertices = np.asarray(f["vertices"][()], np.float32)
             faces = np.asarray(f["faces"][()], np.int32)
             attrs = {k: _plain(v) for k, v in f.attrs.items()}
+            try:
+                spectral = read_spectral(f, len(vertices), len(faces))
+            except ValueError as exc:
+                raise MeshError(path, str(exc)) from None
     except MeshError:
         raise
     except Exception as exc:  # h5py raises OSError / KeyError / ValueError on corrupt files
@@ -104,4 +133,4 @@ def read_features(path) -> FeatureFile:
         raise MeshError(path, f"features {features.shape} and vertices {vertices.shape} do not match")
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise MeshError(path, f"faces have shape {faces.shape}, expected (F, 3)")
-    return FeatureFile(features, vertices, faces, attrs)
+    return FeatureFile(features, vertices, faces, attrs, spectral)

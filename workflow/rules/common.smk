@@ -25,9 +25,18 @@ SOURCES = sorted(a for a, s in ASSETS.items() if "source" in s.roles)
 AUGMENT_COUNT = CFG["augment"]["count"]
 PRESET = CFG.get("preset", "cpu")
 CATEGORIES = CFG["categories"]
-# (category, source) pairs that get a model, and (category, source, target) transfers.
-MODELS = [(c, s) for c, spec in CATEGORIES.items() for s in sorted(spec["sources"])]
-TRANSFERS = [(c, s, t) for c, s in MODELS for t in sorted(CATEGORIES[c].get("targets") or {})]
+# Colour fields: `transfer.method` writes results/transfer/, each of `transfer.compare` results/compare/{method}/.
+METHOD = CFG["transfer"]["method"]
+COMPARE = [m for m in CFG["transfer"]["compare"] if m != METHOD]
+METHODS_RUN = [METHOD] + COMPARE
+ALIGN = CFG["transfer"]["align"]
+# Only the network needs a trained model; fmap needs the correspondence, and so do network and nn when aligning.
+NEEDS_MODEL = "network" in METHODS_RUN
+NEEDS_MAP = "fmap" in METHODS_RUN or (ALIGN == "auto" and any(m in ("network", "nn") for m in METHODS_RUN))
+# (category, source) pairs of the category table, and (category, source, target) transfers.
+PAIRS = [(c, s) for c, spec in CATEGORIES.items() for s in sorted(spec["sources"])]
+MODELS = PAIRS if NEEDS_MODEL else []
+TRANSFERS = [(c, s, t) for c, s in PAIRS for t in sorted(CATEGORIES[c].get("targets") or {})]
 ON_GPU = PRESET == "paper"
 
 
@@ -77,6 +86,7 @@ wildcard_constraints:
     scene=_names_regex(SCENE_RULES),
     part=r"[A-Za-z0-9_.-]+",
     k=r"\d+",
+    method=r"network|nn|fmap",
     uid=r"[0-9a-f]{32}",
 
 
@@ -122,15 +132,64 @@ def _scene_plan(wildcards):
         return json.load(fh)
 
 
-def scene_part_model(wildcards):
+def scene_part_inputs(wildcards):
+    """A scene part's transfer inputs: its prepared mesh, and what `transfer.method` needs of its source
+    (the correspondence of a part is computed inside its transfer job)."""
     for part in _scene_plan(wildcards)["parts"]:
         if part["part"] == wildcards.part:
-            return f"results/models/{part['category']}/{part['source']}.pt"
-    raise WorkflowError(f"scene {wildcards.scene}: no part {wildcards.part!r} in its plan")
+            c, s = part["category"], part["source"]
+            break
+    else:
+        raise WorkflowError(f"scene {wildcards.scene}: no part {wildcards.part!r} in its plan")
+    base = f"results/scenes/{wildcards.scene}/parts/{wildcards.part}"
+    out = {"mesh": f"{base}/normalized.glb", "frame": f"{base}/normalized.json", "features": f"{base}/features.h5"}
+    if METHOD == "network":
+        out["model"] = f"results/models/{c}/{s}.pt"
+    if METHOD in ("nn", "fmap") or ALIGN == "auto":
+        out["source_mesh"] = f"results/normalized/{s}.glb"
+        out["source_features"] = f"results/features/{s}.h5"
+    return out
 
 
 def scene_parts(wildcards):
     return [f"results/scenes/{wildcards.scene}/parts/{p['part']}/textured.glb" for p in _scene_plan(wildcards)["parts"]]
+
+
+def transfer_inputs(wildcards):
+    """What one transfer reads: the prepared target, and the model, the source's files or the map its method needs."""
+    method = wildcards.get("method", METHOD)
+    check_model(wildcards)
+    c, s, t = wildcards.category, wildcards.source, wildcards.target
+    out = {"mesh": f"results/normalized/{t}.glb", "frame": f"results/normalized/{t}.json", "features": f"results/features/{t}.h5"}
+    if method == "network":
+        out["model"] = f"results/models/{c}/{s}.pt"
+    if method in ("nn", "fmap") or ALIGN == "auto":
+        out["source_mesh"] = f"results/normalized/{s}.glb"
+        out["source_features"] = f"results/features/{s}.h5"
+    if method == "fmap" or ALIGN == "auto":
+        out["map"] = f"results/maps/{c}/{s}/{t}.h5"
+    return out
+
+
+def transfer_args(wildcards, input):
+    """The `tritex transfer` arguments after the target: method, source files, map, palette."""
+    method = wildcards.get("method", METHOD)
+    args = [f"--method {method}", f"--align {ALIGN if method != 'fmap' else 'none'}"]
+    keys = input.keys()
+    if "model" in keys and "source_mesh" in keys:
+        args.append(f"--source-mesh {shlex.quote(input.source_mesh)}")
+    if "source_features" in keys:
+        args.append(f"--source-features {shlex.quote(input.source_features)}")
+    if "map" in keys:
+        args.append(f"--map {shlex.quote(input.map)}")
+    if method == "network":
+        args.append(f"--palette {CFG['transfer']['palette']}")
+    return " ".join(args)
+
+
+def transfer_source(wildcards, input):
+    """First argument of `tritex transfer`: the model for the network, else the source's normalized GLB."""
+    return input.model if "model" in input.keys() else input.source_mesh
 
 
 def ground_truth_file(category, source, target):
@@ -143,10 +202,16 @@ def ground_truth_file(category, source, target):
     return None
 
 
+def result_file(method, category, source, target):
+    if method == METHOD:
+        return f"results/transfer/{category}/{source}/{target}.glb"
+    return f"results/compare/{method}/{category}/{source}/{target}.glb"
+
+
 def evaluation_inputs(wildcards):
     out = {
         "source": f"results/normalized/{wildcards.source}.glb",
-        "result": f"results/transfer/{wildcards.category}/{wildcards.source}/{wildcards.target}.glb",
+        "result": result_file(wildcards.get("method", METHOD), wildcards.category, wildcards.source, wildcards.target),
         "frame": f"results/normalized/{wildcards.target}.json",
     }
     gt = ground_truth_file(wildcards.category, wildcards.source, wildcards.target)
@@ -171,7 +236,8 @@ EVAL_WEIGHT_ARGS = _eval_weight_args()
 def prepared_meshes():
     out = expand("results/normalized/{asset}.glb", asset=ASSETS)
     out += expand("results/simplified/{asset}.glb", asset=ASSETS)
-    out += expand("results/augmented/{source}/{k}.glb", source=SOURCES, k=range(AUGMENT_COUNT))
+    if NEEDS_MODEL:  # the variants only feed training
+        out += expand("results/augmented/{source}/{k}.glb", source=SOURCES, k=range(AUGMENT_COUNT))
     return out
 
 
@@ -187,7 +253,20 @@ def model_outputs():
 
 
 def transfer_outputs():
-    return [f"results/transfer/{c}/{s}/{t}.glb" for c, s, t in TRANSFERS]
+    return [result_file(m, c, s, t) for m in METHODS_RUN for c, s, t in TRANSFERS]
+
+
+def map_outputs():
+    if not NEEDS_MAP:
+        return []
+    return [f"results/maps/{c}/{s}/{t}.h5" for c, s, t in TRANSFERS] + [
+        f"results/report/maps/{c}/{s}/{t}.png" for c, s, t in TRANSFERS
+    ]
+
+
+def evaluation_pair_files():
+    main = [f"results/eval/pairs/{c}/{s}/{t}.json" for c, s, t in TRANSFERS]
+    return main + [f"results/eval/compare/{m}/{c}/{s}/{t}.json" for m in COMPARE for c, s, t in TRANSFERS]
 
 
 def gallery_sections():
@@ -201,10 +280,16 @@ def gallery_sections():
         images = []
         for s in sorted(spec["sources"]):
             images.append({"path": f"results/report/sheets/{s}.png", "caption": f"source {s}"})
-            images.append({"path": f"results/models/{cat}/{s}_loss.png", "caption": f"{s}: training loss"})
-            images.append({"path": f"results/models/{cat}/{s}_views.png", "caption": f"{s}: ground truth | prediction"})
+            if NEEDS_MODEL:
+                images.append({"path": f"results/models/{cat}/{s}_loss.png", "caption": f"{s}: training loss"})
+                images.append({"path": f"results/models/{cat}/{s}_views.png", "caption": f"{s}: ground truth | prediction"})
             for t in sorted(spec.get("targets") or {}):
-                images.append({"path": f"results/report/sheets/{cat}/{s}/{t}.png", "caption": f"{s} -> {t}"})
+                images.append({"path": f"results/report/sheets/{cat}/{s}/{t}.png", "caption": f"{s} -> {t} ({METHOD})"})
+                for m in COMPARE:
+                    images.append({"path": f"results/report/sheets/compare/{m}/{cat}/{s}/{t}.png", "caption": f"{s} -> {t} ({m})"})
+                if NEEDS_MAP:
+                    images.append({"path": f"results/report/maps/{cat}/{s}/{t}.png",
+                                   "caption": f"{s} -> {t}: correspondence (colour = source position)"})
         for a in sorted(spec["sources"]) + sorted(spec.get("targets") or {}):
             images.append({"path": f"results/report/features/{a}.png", "caption": f"{a}: feature PCA"})
         sections.append({"title": f"Category {cat}", "images": images})
@@ -228,4 +313,5 @@ def eval_outputs():
 
 
 def all_outputs():
-    return prepared_meshes() + feature_outputs() + model_outputs() + transfer_outputs() + scene_outputs() + eval_outputs() + ["results/report/index.html"]
+    return (prepared_meshes() + feature_outputs() + model_outputs() + transfer_outputs() + map_outputs() + scene_outputs()
+            + eval_outputs() + ["results/report/index.html"])

@@ -10,7 +10,7 @@ rule evaluate_pair:
         gt=lambda wildcards, input: f"--gt {shlex.quote(input.gt)}" if "gt" in input.keys() else "",
         weights=EVAL_WEIGHT_ARGS,
         size=CFG["evaluation"]["size"],
-        method=CFG["transfer"]["method"],
+        method=lambda wildcards: wildcards.get("method", METHOD),
         version=TRITEX_VERSION,
     log:
         "results/logs/evaluate_pair/{category}/{source}/{target}.log",
@@ -28,9 +28,18 @@ rule evaluate_pair:
         "--size {params.size} {params.weights} > {log:q} 2>&1"
 
 
+use rule evaluate_pair as evaluate_pair_compare with:
+    output:
+        "results/eval/compare/{method}/{category}/{source}/{target}.json",
+    log:
+        "results/logs/evaluate_pair/{method}/{category}/{source}/{target}.log",
+    benchmark:
+        "results/benchmarks/evaluate_pair/{method}/{category}/{source}/{target}.tsv"
+
+
 rule evaluate:
     input:
-        [f"results/eval/pairs/{c}/{s}/{t}.json" for c, s, t in TRANSFERS],
+        evaluation_pair_files(),
     output:
         metrics="results/eval/metrics.csv",
         summary="results/eval/summary.csv",

@@ -88,10 +88,7 @@ use rule features as scene_features with:
 
 use rule transfer as scene_transfer with:
     input:
-        model=scene_part_model,
-        mesh="results/scenes/{scene}/parts/{part}/normalized.glb",
-        frame="results/scenes/{scene}/parts/{part}/normalized.json",
-        features="results/scenes/{scene}/parts/{part}/features.h5",
+        unpack(scene_part_inputs),
     output:
         "results/scenes/{scene}/parts/{part}/textured.glb",
     log:

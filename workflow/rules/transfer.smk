@@ -1,12 +1,63 @@
 # Transfer: every source's model onto every target of its category, baked to GLB in the target's frame.
 
 
+rule correspond:
+    input:
+        source="results/features/{source}.h5",
+        target="results/features/{target}.h5",
+    output:
+        "results/maps/{category}/{source}/{target}.h5",
+    params:
+        version=TRITEX_VERSION,
+    log:
+        "results/logs/correspond/{category}/{source}/{target}.log",
+    benchmark:
+        "results/benchmarks/correspond/{category}/{source}/{target}.tsv"
+    threads: 1
+    resources:
+        mem_mb=lambda wildcards, attempt: 3000 * attempt,
+        runtime=20,
+    conda:
+        "../../envs/tritex.yaml"
+    shell:
+        "tritex correspond {input.source:q} {input.target:q} {output:q} --threads {threads} > {log:q} 2>&1"
+
+
+rule map_picture:
+    input:
+        source="results/normalized/{source}.glb",
+        target="results/normalized/{target}.glb",
+        source_features="results/features/{source}.h5",
+        target_features="results/features/{target}.h5",
+        map="results/maps/{category}/{source}/{target}.h5",
+    output:
+        report(
+            "results/report/maps/{category}/{source}/{target}.png",
+            caption="../report/map.rst",
+            category="Correspondence",
+            subcategory="{category}",
+            labels={"source": "{source}", "target": "{target}"},
+        ),
+    params:
+        version=TRITEX_VERSION,
+    log:
+        "results/logs/map_picture/{category}/{source}/{target}.log",
+    benchmark:
+        "results/benchmarks/map_picture/{category}/{source}/{target}.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    conda:
+        "../../envs/tritex.yaml"
+    shell:
+        "tritex map-picture {input.source:q} {input.target:q} {input.source_features:q} {input.target_features:q} "
+        "{input.map:q} {output:q} > {log:q} 2>&1"
+
+
 rule transfer:
     input:
-        model="results/models/{category}/{source}.pt",
-        mesh="results/normalized/{target}.glb",
-        frame="results/normalized/{target}.json",
-        features="results/features/{target}.h5",
+        unpack(transfer_inputs),
     output:
         report(
             "results/transfer/{category}/{source}/{target}.glb",
@@ -15,8 +66,8 @@ rule transfer:
             labels={"category": "{category}", "source": "{source}", "target": "{target}"},
         ),
     params:
-        method=CFG["transfer"]["method"],
-        palette=CFG["transfer"]["palette"],
+        source=transfer_source,
+        args=transfer_args,
         bake=BAKE_ARGS,
         version=TRITEX_VERSION,
     log:
@@ -30,8 +81,22 @@ rule transfer:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex transfer {input.model:q} {input.mesh:q} {output:q} --features {input.features:q} "
-        "--frame {input.frame:q} --method {params.method} --palette {params.palette} {params.bake} --threads {threads} > {log:q} 2>&1"
+        "tritex transfer {params.source:q} {input.mesh:q} {output:q} --features {input.features:q} "
+        "--frame {input.frame:q} {params.args} {params.bake} --threads {threads} > {log:q} 2>&1"
+
+
+use rule transfer as transfer_compare with:
+    output:
+        report(
+            "results/compare/{method}/{category}/{source}/{target}.glb",
+            caption="../report/transfer.rst",
+            category="Transfer",
+            labels={"method": "{method}", "category": "{category}", "source": "{source}", "target": "{target}"},
+        ),
+    log:
+        "results/logs/transfer/{method}/{category}/{source}/{target}.log",
+    benchmark:
+        "results/benchmarks/transfer/{method}/{category}/{source}/{target}.tsv"
 
 
 rule asset_sheet:
@@ -70,6 +135,23 @@ use rule asset_sheet as transfer_sheet with:
         "results/logs/transfer_sheet/{category}/{source}/{target}.log",
     benchmark:
         "results/benchmarks/transfer_sheet/{category}/{source}/{target}.tsv"
+
+
+use rule asset_sheet as compare_sheet with:
+    input:
+        "results/compare/{method}/{category}/{source}/{target}.glb",
+    output:
+        report(
+            "results/report/sheets/compare/{method}/{category}/{source}/{target}.png",
+            caption="../report/transfer.rst",
+            category="Transfer",
+            subcategory="{category}",
+            labels={"method": "{method}", "source": "{source}", "target": "{target}"},
+        ),
+    log:
+        "results/logs/transfer_sheet/{method}/{category}/{source}/{target}.log",
+    benchmark:
+        "results/benchmarks/transfer_sheet/{method}/{category}/{source}/{target}.tsv"
 
 
 rule gallery:

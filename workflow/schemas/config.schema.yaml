@@ -132,7 +132,19 @@ properties:
     type: object
     additionalProperties: false
     properties:
-      method: {type: string, enum: [network, nn]}
+      method:
+        type: string
+        enum: [network, nn, fmap]
+        description: "colour field of the results in results/transfer: network (the paper's), nn (nearest in feature space), fmap (copied through a dense correspondence)"
+      compare:
+        type: array
+        items: {type: string, enum: [network, nn, fmap]}
+        uniqueItems: true
+        description: "more methods run beside `method`, into results/compare/{method}/, scored and shown side by side"
+      align:
+        type: string
+        enum: [auto, none]
+        description: "auto aligns each target to its source's frame (similarity fit of the correspondence) before network and nn"
       palette:
         type: string
         enum: [source, none]

@@ -1,0 +1,222 @@
+"""The correspondence method (fmap) against nn and nearest point on ground-truth targets.
+
+Ground truth: `tritex.deform.make_benchmark` copies of every UV-textured mesh the repo carries
+(resources/meshes, categories as its folders) under six deformations: aniso, warp, bend,
+remesh (another tessellation of the same surface), rotate (a random rigid rotation of up to
+180 degrees about a random axis) and bend_rotate (the bend, then such a rotation), plus the
+source itself (self-transfer). Each mesh is a
+source; its targets are its own bare deformed copies, prepared like the workflow prepares
+them (normalize, simplify, geometric features with the spectrum), coloured, baked at 512^2
+and written in the target's original frame. Methods:
+  fmap          the dense correspondence (`tritex transfer --method fmap`)
+  nn            nearest source sample in feature space, after the automatic alignment
+                (`--method nn --align auto`, no model)
+  nn, no align  the same without the alignment
+  nearest point each point takes the colour of the nearest source surface point in the
+                normalized frame (200k area-uniform source samples)
+  network       with --network-steps N: a cpu-preset model trained for N steps on the
+                --network-meshes sources, transferred with --align auto (for the rotation check)
+Scores: `tritex.evaluate.evaluate_pair` (10 evaluation views, 256^2): PSNR (capped at 60 dB, which an
+exact copy reaches), sharpness relative
+to ground truth, Lab-histogram distance to the source; means within each category, then across
+categories. The goal check follows the correspondence issue: fmap >= nn + 3 dB and >= nearest
+point + 2 dB, sharpness >= 0.95, histogram no worse than nn's (category means over the deformed
+targets), >= 30 dB on self-transfer of the textured sources, and every method within 0.5 dB of
+the same target unrotated (rotate against self, bend_rotate against bend; PSNR capped at 40 dB for
+this comparison, where an exact copy's resampling differences are invisible).
+
+Run: .venv/bin/python benchmarks/bench_correspondence.py [--quick] [--meshes NAME ...] [--network-steps N]
+Writes results/bench/correspondence.md, correspondence.csv (category means) and
+correspondence_pairs.csv. --quick: one mesh per category, bend and rotate only, 128^2 views.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+# benchmark name -> (category, file under resources/meshes): every UV-textured mesh (MANIFEST.md)
+TEXTURED = {
+    "blub": ("fish", "fish/blub.glb"),
+    "fish2016": ("fish", "fish/quaternius_fish_2016.glb"),
+    "bob": ("birds", "birds/bob_duck.glb"),
+    "spot": ("quadrupeds", "quadrupeds/spot_cow.glb"),
+    "fox": ("quadrupeds", "quadrupeds/khronos_fox.glb"),
+    "cesium": ("humanoids", "humanoids/cesium_man.glb"),
+    "kenney": ("humanoids", "humanoids/kenney_character.glb"),
+    "man": ("humanoids", "humanoids/quaternius_man.glb"),
+    "woman": ("humanoids", "humanoids/quaternius_woman.glb"),
+    "zombie": ("humanoids", "humanoids/quaternius_zombie.glb"),
+}
+DEFORMATIONS = ["aniso", "warp", "bend", "remesh", "rotate", "bend_rotate"]
+ROTATE = {"rotate": {"max_deg": 180.0}}
+ROTATED_PAIRS = {"rotate": "self", "bend_rotate": "bend"}  # rotated target -> the same target unrotated
+COLUMNS = ("psnr", "sharpness", "hist_to_source")
+
+
+def prepare(raw, folder: Path, fcfg, faces: int):
+    """The workflow's per-asset chain into `folder` (cached): (normalized GLB, features, frame JSON)."""
+    from tritex.transfer import prepare_raw
+
+    done = (folder / "normalized.glb", folder / "features.h5", folder / "frame.json")
+    if all(p.exists() for p in done):
+        return done
+    folder.mkdir(parents=True, exist_ok=True)
+    return prepare_raw(raw, folder, faces, fcfg)
+
+
+def nearest_point(source_mesh, samples: int = 200000):
+    import numpy as np
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from tritex.render import albedo
+
+    tm = trimesh.Trimesh(source_mesh.vertices, source_mesh.faces, process=False)
+    points, face = trimesh.sample.sample_surface(tm, samples, seed=0)
+    bary = trimesh.triangles.points_to_barycentric(tm.triangles[face], points)
+    colors = albedo(source_mesh, face, bary).astype(np.float32)
+    tree = cKDTree(points)
+    return lambda query: colors[tree.query(np.asarray(query, np.float64))[1]]
+
+
+PSNR_CAP = 60.0  # an exact copy scores infinite PSNR; means use this instead
+ROTATION_CAP = 40.0
+
+
+def scored(category, source, target, method, scores: dict) -> dict:
+    row = {"category": category, "source": source, "target": target, "method": method, **scores}
+    row["psnr"] = min(float(row["psnr"]), PSNR_CAP)
+    return row
+
+
+def main(argv=None):
+    p = common.parser(__doc__, "correspondence")
+    p.add_argument("--meshes", nargs="+", choices=sorted(TEXTURED), help="source meshes (default: all textured)")
+    p.add_argument("--deformations", nargs="+", choices=DEFORMATIONS, help="default: all five")
+    p.add_argument("--network-steps", type=int, default=0, help="also train a network for this many steps (0: no network)")
+    p.add_argument("--network-meshes", nargs="+", default=["spot"], choices=sorted(TEXTURED))
+    p.add_argument("--eval-size", type=int, help="evaluation view size (default 256; quick 128)")
+    a = p.parse_args(argv)
+    common.set_threads(a.threads)
+
+    from tritex.bake import export_glb
+    from tritex.config import resolve
+    from tritex.deform import make_benchmark
+    from tritex.evaluate import evaluate_pair
+    from tritex.features import FeatureConfig
+    from tritex.io import load_mesh
+    from tritex.metrics import average_by_category
+    from tritex.transfer import BakeSettings, SourceAsset, bake, load_model, read_frame, transfer_one
+
+    names = a.meshes or (["blub", "spot", "bob", "kenney"] if a.quick else sorted(TEXTURED))
+    deformations = a.deformations or (["bend", "bend_rotate"] if a.quick else DEFORMATIONS)
+    size = a.eval_size or (128 if a.quick else 256)
+    out = Path(a.out)
+    work = out / "work" / "correspondence"
+    resolved = resolve({"preset": "cpu"})
+    fcfg = FeatureConfig(backends=resolved["features"]["backend"])
+    faces = resolved["simplify"]["faces"]
+    settings = BakeSettings.from_section(resolved["bake"])
+    rows, timings = [], []
+    for name in names:
+        category, rel = TEXTURED[name]
+        gt_dir = work / "gt" / name
+        manifest = make_benchmark({"meshes": {name: str(common.mesh_file(rel))}, "deformations": deformations, "seed": 0,
+                                   "params": {k: v for k, v in ROTATE.items() if k in deformations}}, gt_dir)
+        for r in manifest:
+            r["gt"], r["bare"] = gt_dir / r["gt"], gt_dir / r["bare"]
+        source_files = prepare(common.mesh_file(rel), work / "prepared" / name, fcfg, faces)
+        source = SourceAsset.load(source_files[0], source_files[1])
+        point_field = nearest_point(source.mesh)
+        model = None
+        if a.network_steps and name in a.network_meshes:
+            model_path = common.tiny_model(work / "models" / f"{name}_{a.network_steps}", common.mesh_file(rel), a.network_steps,
+                                           view_bank=48, threads=a.threads)
+            model = load_model(model_path, "cpu")
+        targets = [("self", common.mesh_file(rel), common.mesh_file(rel))]
+        targets += [(r["deformation"], r["bare"], r["gt"]) for r in manifest]
+        for deformation, bare, gt in targets:
+            prepared = prepare(bare, work / "prepared" / f"{name}__{deformation}", fcfg, faces)
+            results = work / "results" / f"{name}__{deformation}"
+            results.mkdir(parents=True, exist_ok=True)
+            runs = [("fmap", "fmap", "none", None), ("nn", "nn", "auto", None), ("nn, no align", "nn", "none", None)]
+            if model is not None:
+                runs.append(("network", "network", "auto", model))
+            for label, method, align, m in runs:
+                glb = results / f"{label.replace(', ', '_').replace(' ', '_')}.glb"
+                start = time.perf_counter()
+                transfer_one(m, *prepared, glb, method, settings, "none", source, align)
+                timings.append({"source": name, "target": deformation, "method": label, "seconds": time.perf_counter() - start})
+                rows.append(scored(category, name, deformation, label, evaluate_pair(source_files[0], glb, prepared[2], gt, size)))
+            glb = results / "nearest_point.glb"
+            export_glb(bake(load_mesh(prepared[0]), point_field, settings), glb, read_frame(prepared[2]))
+            rows.append(scored(category, name, deformation, "nearest point", evaluate_pair(source_files[0], glb, prepared[2], gt, size)))
+            print(" ".join(f"{r['source']}/{r['target']} {r['method']}: {r['psnr']:.2f} dB" for r in rows[-len(runs) - 1:]), flush=True)
+
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    deformed = [r for r in rows if r["target"] != "self"]
+    summary = []
+    for method in methods:
+        mine = [r for r in deformed if r["method"] == method]
+        means = average_by_category(mine, COLUMNS)
+        for cat, values in means["per_category"].items():
+            summary.append({"category": cat, "method": method, "pairs": values["n"], **{k: values[k] for k in COLUMNS}})
+        summary.append({"category": "ALL", "method": method, "pairs": len(mine), **{k: means["overall"][k] for k in COLUMNS}})
+    by_deformation = []
+    for method in methods:
+        for d in ["self"] + deformations:
+            mine = [r for r in rows if r["method"] == method and r["target"] == d]
+            if mine:
+                means = average_by_category(mine, COLUMNS)["overall"]
+                by_deformation.append({"target": d, "method": method, "pairs": len(mine), **{k: means[k] for k in COLUMNS}})
+
+    def overall(method, key):
+        return next((s[key] for s in summary if s["category"] == "ALL" and s["method"] == method), float("nan"))
+
+    textured_self = [r["psnr"] for r in rows if r["method"] == "fmap" and r["target"] == "self"]
+    checks = [
+        ("fmap >= nn + 3 dB (deformed, mean of categories)", overall("fmap", "psnr") >= overall("nn", "psnr") + 3,
+         f"{overall('fmap', 'psnr'):.2f} vs {overall('nn', 'psnr'):.2f}"),
+        ("fmap >= nearest point + 2 dB", overall("fmap", "psnr") >= overall("nearest point", "psnr") + 2,
+         f"{overall('fmap', 'psnr'):.2f} vs {overall('nearest point', 'psnr'):.2f}"),
+        ("fmap sharpness >= 0.95", overall("fmap", "sharpness") >= 0.95, f"{overall('fmap', 'sharpness'):.3f}"),
+        ("fmap histogram <= nn's", overall("fmap", "hist_to_source") <= overall("nn", "hist_to_source"),
+         f"{overall('fmap', 'hist_to_source'):.4f} vs {overall('nn', 'hist_to_source'):.4f}"),
+        ("fmap self-transfer >= 30 dB on every textured source", bool(textured_self) and min(textured_self) >= 30,
+         f"min {min(textured_self):.2f} dB" if textured_self else "none"),
+    ]
+    for method in methods:
+        gaps = []
+        for name in names:
+            pair = {r["target"]: min(r["psnr"], ROTATION_CAP) for r in rows if r["source"] == name and r["method"] == method}
+            gaps += [pair[u] - pair[r] for r, u in ROTATED_PAIRS.items() if r in pair and u in pair]
+        if gaps and method in ("fmap", "nn", "network"):
+            checks.append((f"{method}: rotated targets within 0.5 dB of unrotated", max(gaps) <= 0.5,
+                           f"largest drop {max(gaps):.2f} dB over {len(gaps)} pairs"))
+    check_rows = [{"goal": g, "met": "yes" if ok else "no", "measured": m} for g, ok, m in checks]
+    time_rows = []
+    for method in methods:
+        mine = [t["seconds"] for t in timings if t["method"] == method]
+        if mine:
+            time_rows.append({"method": method, "transfers": len(mine), "mean_s": sum(mine) / len(mine), "max_s": max(mine)})
+    digits = {"psnr": 2, "sharpness": 3, "hist_to_source": 4, "mean_s": 2, "max_s": 2}
+    markdown = "\n\n".join([
+        "# Correspondence on ground-truth targets",
+        f"Sources: {', '.join(names)}; deformations: {', '.join(deformations)}; evaluation {size}^2, 10 views.",
+        "## Deformed targets, by category\n\n" + common.table(summary, digits=digits),
+        "## By target (mean of categories)\n\n" + common.table(by_deformation, digits=digits),
+        "## Goals\n\n" + common.table(check_rows),
+        "## Transfer time per target (prepared target; includes the correspondence for fmap and aligned nn)\n\n"
+        + common.table(time_rows, digits=digits),
+        "## Machine\n\n" + common.machine_markdown(),
+    ])
+    common.write_report(out, "correspondence", markdown, {"": summary, "pairs": common.fmt_rows(rows, digits)})
+
+
+if __name__ == "__main__":
+    main()
