@@ -31,7 +31,8 @@ from tritex.features.store import read_features, write_features  # noqa: E402
 from tritex.io import load_mesh  # noqa: E402
 from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file  # noqa: E402
 from tritex.train import TrainConfig, train  # noqa: E402
-from tritex.transfer import feature_settings_json, load_model, network_field  # noqa: E402
+from tritex.features import settings_json as feature_settings_json  # noqa: E402
+from tritex.transfer import load_model, network_field  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
 SOURCES = {

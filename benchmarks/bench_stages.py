@@ -63,7 +63,8 @@ def main(argv=None):
     from tritex.io import load_mesh
     from tritex.mesh import normalize_file, simplify_file
     from tritex.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
-    from tritex.transfer import (BakeSettings, bake, feature_config_from_model, feature_settings_json, load_model,
+    from tritex.features import settings_json as feature_settings_json
+    from tritex.transfer import (BakeSettings, bake, feature_config_from_model, load_model,
                                  network_field, read_frame, transfer_raw)
     from tritex.triplane import project
     from tritex.model import TriTexNet

@@ -69,7 +69,7 @@ def train_inputs(tmp_path_factory):
     from tritex.features import FeatureConfig, extract_features, feature_attrs
     from tritex.features.store import write_features
     from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file
-    from tritex.transfer import feature_settings_json
+    from tritex.features import settings_json as feature_settings_json
 
     tmp = tmp_path_factory.mktemp("faults_train")
     normalize_file(CLOWNFISH, tmp / "n.glb", tmp / "n.json")

@@ -11,7 +11,8 @@ from tritex.features import FeatureConfig, extract_features, feature_attrs
 from tritex.features.store import read_features, write_features
 from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file
 from tritex.train import TrainConfig, load_checkpoint, picture_paths, train
-from tritex.transfer import LoadedModel, feature_settings_json, load_model, nn_field
+from tritex.features import settings_json as feature_settings_json
+from tritex.transfer import LoadedModel, load_model, nn_field
 
 MODEL_SECTION = {"channels": 16, "out_channels": 12, "unet_channels": [16, 32], "groups": 4, "mlp_hidden": 32}
 

@@ -54,7 +54,7 @@ def test_frame_round_trip_restores_original_vertices(model, tmp_path, mode):
     simplified = simplify_file(tmp_path / "n.glb", tmp_path / "s.glb", 2000)
     from tritex.features import FeatureConfig, extract_features, feature_attrs
     from tritex.features.store import write_features
-    from tritex.transfer import feature_settings_json
+    from tritex.features import settings_json as feature_settings_json
 
     cfg = FeatureConfig()
     write_features(tmp_path / "f.h5", extract_features(simplified, cfg), simplified.vertices, simplified.faces,

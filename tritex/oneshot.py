@@ -38,11 +38,11 @@ def oneshot_config(source: Path, targets: list[Path], method: str, preset: str) 
     return {
         "preset": preset,
         "categories": {CATEGORY: {"sources": {src_name: str(source)}, "targets": {n: str(p) for n, p in names.items()}}},
-        "transfer": {"method": method},
+        **({"transfer": {"method": method}} if method else {}),
     }
 
 
-def run(source, targets, out_dir, method: str = "network", preset: str = "cpu", cores: int = 2, extra_args=(),
+def run(source, targets, out_dir, method: str | None = None, preset: str = "cpu", cores: int = 2, extra_args=(),
         overrides: dict | None = None) -> list[Path]:
     import yaml
 

@@ -17,15 +17,14 @@ from __future__ import annotations
 
 import json
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .bake import bake_texture, bake_vertex_colors, export_glb
-from .features import FeatureConfig, extract_features, extract_to_file, feature_attrs
-from .features import settings_json as feature_settings_json
+from .features import FeatureConfig, extract_features, extract_to_file
 from .features.pca import PCA
 from .features.store import FeatureFile, read_features
 from .io import Mesh, MeshError, load_mesh

@@ -209,7 +209,11 @@ def spectrum_or_warning(mesh: Mesh, cfg: FeatureConfig, label: str):
     from .spectral import compute_spectral
 
     try:
-        return compute_spectral(mesh.vertices, mesh.faces, cfg.spectral_pairs, cfg.spectral_min_vertices, cfg.seed)
+        spectral = compute_spectral(mesh.vertices, mesh.faces, cfg.spectral_pairs, cfg.spectral_min_vertices, cfg.seed)
+        if spectral.non_manifold_edges:
+            print(f"warning: {label}: {spectral.non_manifold_edges} non-manifold edges; the spectrum uses "
+                  "robust-laplacian's tufted cover, which stays correct there", file=sys.stderr)
+        return spectral
     except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
         print(f"warning: {label}: no Laplacian spectrum ({exc}); correspondence on this mesh falls back to "
               "nearest neighbours in feature space", file=sys.stderr)

@@ -37,6 +37,7 @@ class Spectral:
     refined: int  # midpoint subdivisions applied
     coverage: float  # the mapped shell's share of the feature mesh's area
     shells: int  # connected pieces of the feature mesh
+    non_manifold_edges: int = 0  # edges of the mapped shell with more than two faces
 
     @property
     def mass(self):
@@ -134,7 +135,14 @@ def compute_spectral(vertices, faces, k: int = 160, min_vertices: int = 3000, se
     areas = np.asarray(M.diagonal(), np.float64)
     if not np.all(areas > 0):
         areas = np.maximum(areas, max(float(vertex_areas(v, f).mean()), 1e-12) * 1e-6)
-    return Spectral(v, f, evals, evecs, areas, parent, bary, shell_faces, refined, coverage, shells)
+    return Spectral(v, f, evals, evecs, areas, parent, bary, shell_faces, refined, coverage, shells, non_manifold(f))
+
+
+def non_manifold(faces: np.ndarray) -> int:
+    """Number of edges shared by more than two faces."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int(np.count_nonzero(counts > 2))
 
 
 def reusable_eigenpairs(spectral: Spectral | None, n_welded: int, k: int):

@@ -1,0 +1,100 @@
+"""Speed of the correspondence transfer (fmap) against nn, per target, from 5k to 80k faces.
+
+Source: Blub (fish/blub.glb), prepared once like the workflow prepares a source. Targets: Blub
+as bare geometry at 5k, 20k and 80k faces (`common.at_face_count`: subdivided, then decimated),
+bent, in its original frame, so the map has real work to do. Per size and method, in process,
+each stage timed: normalize, simplify (to the preset's 10k faces), features (geometric, with the
+Laplacian spectrum), correspondence (fmap, and nn for its automatic alignment), colour field and
+bake 512^2 with export. `end to end` is their sum: a raw file in, a textured GLB out, as
+`tritex transfer --method fmap` does it.
+
+Run: .venv/bin/python benchmarks/bench_fmap_speed.py [--quick] [--sizes 5000 20000 80000]
+Time it on an idle machine: a second CPU-bound process slows every stage.
+Writes results/bench/fmap_speed.md and fmap_speed.csv.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+
+def main(argv=None):
+    p = common.parser(__doc__, "fmap_speed")
+    p.add_argument("--sizes", type=int, nargs="+", help="target face counts (default 5000 20000 80000)")
+    a = p.parse_args(argv)
+    common.set_threads(a.threads)
+
+    from tritex.bake import export_glb
+    from tritex.config import resolve
+    from tritex.deform import bend, load_normalized
+    from tritex.features import FeatureConfig, extract_to_file
+    from tritex.features.store import read_features
+    from tritex.io import load_mesh, save_glb
+    from tritex.mesh import normalize_file, simplify_file
+    from tritex.transfer import (BakeSettings, SourceAsset, aligned_target, bake, colour_field, correspondence,
+                                 in_source_frame, prepare_raw, read_frame)
+
+    sizes = a.sizes or ([2000, 5000] if a.quick else [5000, 20000, 80000])
+    out = Path(a.out)
+    work = out / "work" / "fmap_speed"
+    work.mkdir(parents=True, exist_ok=True)
+    resolved = resolve({"preset": "cpu"})
+    fcfg = FeatureConfig(backends=resolved["features"]["backend"])
+    budget = resolved["simplify"]["faces"]
+    settings = BakeSettings.from_section(resolved["bake"])
+    source_files = prepare_raw(common.mesh_file("fish/blub.glb"), work, budget, fcfg) if not (work / "features.h5").exists() \
+        else (work / "normalized.glb", work / "features.h5", work / "frame.json")
+    source = SourceAsset.load(source_files[0], source_files[1])
+    bent = bend(load_normalized(common.mesh_file("fish/blub.glb")))
+    rows = []
+    for faces in sizes:
+        raw = work / f"target_{faces}.glb"
+        if not raw.exists():
+            save_glb(common.at_face_count(bent, faces), raw)
+        for method in ("fmap", "nn"):
+            d = work / f"{method}_{faces}"
+            d.mkdir(exist_ok=True)
+            stages = common.Stages()
+            with stages("normalize"):
+                normalize_file(raw, d / "n.glb", d / "n.json")
+            with stages("simplify"):
+                simplified = simplify_file(d / "n.glb", d / "s.glb", budget)
+            with stages("features + spectrum"):
+                extract_to_file(simplified, fcfg, d / "f.h5")
+            with stages("correspondence"):
+                target = read_features(d / "f.h5")
+                dense = correspondence(source.features, target)
+            transform = None
+            if method == "nn":
+                with stages("align (features again)"):
+                    target, transform = aligned_target(target, dense, fcfg)
+            with stages("field + bake + export"):
+                mesh = load_mesh(d / "n.glb")
+                field = in_source_frame(colour_field(None, target, method, "none", source, dense), transform)
+                export_glb(bake(mesh, field, settings), d / "out.glb", read_frame(d / "n.json"))
+            total = sum(r["seconds"] for r in stages.rows)
+            row = {"faces": len(load_mesh(raw).faces), "method": method,
+                   **{r["stage"]: r["seconds"] for r in stages.rows}, "end to end s": total,
+                   "peak_rss_mb": max(r["peak_rss_mb"] for r in stages.rows)}
+            rows.append(row)
+            print(f"{faces} faces {method}: {total:.2f} s", flush=True)
+    columns = ["faces", "method", "normalize", "simplify", "features + spectrum", "correspondence", "align (features again)",
+               "field + bake + export", "end to end s", "peak_rss_mb"]
+    for r in rows:
+        r.setdefault("align (features again)", 0.0)
+    digits = {c: 2 for c in columns[2:-1]} | {"peak_rss_mb": 0}
+    markdown = "\n\n".join([
+        "# fmap and nn speed per target",
+        "Source Blub, prepared beforehand; targets: bent Blub at each face count; seconds per stage, in process.",
+        common.table(rows, columns, digits),
+        "## Machine\n\n" + common.machine_markdown(),
+    ])
+    common.write_report(out, "fmap_speed", markdown, {"": common.fmt_rows(rows, digits)})
+
+
+if __name__ == "__main__":
+    main()
