@@ -213,15 +213,19 @@ def test_feature_files_are_bit_identical(runs):
             assert fh["features"].shape[0] == fh["vertices"].shape[0] > 0
 
 
-@slow
-def test_model_weights_are_identical(runs):
-    local, cluster = runs
-    a = checkpoint(local / "results/models/fish/clownfish.pt")
-    b = checkpoint(cluster / "results/models/fish/clownfish.pt")
+def assert_same_weights(path_a: Path, path_b: Path):
+    """Two checkpoints hold exactly the same weights and feature PCA."""
+    a, b = checkpoint(path_a), checkpoint(path_b)
     assert a["model_state"].keys() == b["model_state"].keys() and len(a["model_state"]) > 4
     assert all(torch.equal(a["model_state"][k], b["model_state"][k]) for k in a["model_state"])
     assert a["pca"].keys() == b["pca"].keys()
     assert all(np.array_equal(np.asarray(a["pca"][k]), np.asarray(b["pca"][k])) for k in a["pca"])
+
+
+@slow
+def test_model_weights_are_identical(runs):
+    local, cluster = runs
+    assert_same_weights(local / "results/models/fish/clownfish.pt", cluster / "results/models/fish/clownfish.pt")
 
 
 @slow

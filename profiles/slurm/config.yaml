@@ -11,6 +11,11 @@ retries: 2                # a failed job is resubmitted twice (node failures, pr
 keep-going: true
 printshellcmds: true
 show-failed-logs: true
+# The plugin's first sacct poll waits this long after a submission, and the wait resets to it
+# whenever a job finished (it grows by 10 s per poll otherwise, up to 180 s). Its default of 40 s
+# cost each level of our chains of short jobs 40 s on a real cluster; 10 s is still one sacct call
+# per 10 s for the whole run.
+slurm-init-seconds-before-status-checks: 10
 
 # Every rule declares threads, mem_mb and runtime (minutes); these defaults only cover rules that
 # do not. cpus_per_task follows the rule's threads (the rule passes the same number to `--threads`).

@@ -1,0 +1,239 @@
+"""The workflow on a real Slurm cluster: scripts/slurm_local.sh starts munge, MariaDB, slurmdbd,
+slurmctld and one slurmd on this machine, and Snakemake runs through the slurm executor with the
+shipped profiles/slurm (only partition and account filled in).
+
+- a clean run: sacct lists every job with the resources its rule declares, and the outputs match a
+  local run of the same project (features and weights byte for byte, texture within tolerance);
+- a run with faults: Slurm kills the training job at its time limit and the retry resumes from the
+  partial checkpoint; a transfer job cancelled with scancel midway is retried; the run completes.
+
+The cluster must start: a failure to start it fails the test, it is never skipped. About ten
+minutes on two shared cores: python -m pytest -q -m slow tests/test_slurm.py (-s prints timings).
+"""
+
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from conftest import REPO, run_snakemake, tool_env
+from test_cluster import SLURM_PROFILE, TRANSFER, assert_same_weights, checkpoint, tiny_project
+
+pytestmark = pytest.mark.slow
+pytest.importorskip("snakemake_executor_plugin_slurm")
+
+SLURM_LOCAL = REPO / "scripts" / "slurm_local.sh"
+MODEL = "results/models/fish/clownfish.pt"
+# What each rule declares for the tiny project on the cpu preset: (cpus, mem_mb on attempt 1, minutes).
+DECLARED = {
+    "normalize": (1, 2000, 10), "simplify": (1, 2000, 10), "augment": (1, 1000, 5), "features": (1, 3000, 60),
+    "features_augmented": (1, 3000, 60), "train": (2, 6000, 30), "transfer": (1, 4000, 30),
+}
+# The fault run trains long enough to outlive a one-minute time limit (Slurm checks it every 30 s).
+FAULT_TRAIN = {"steps": 300, "checkpoint_every": 10}
+
+
+def free_port_base(count=4) -> int:
+    """The first of `count` consecutive free TCP ports on 127.0.0.1, away from Slurm's defaults."""
+    for base in range(21000 + os.getpid() % 5000, 65000, 7):
+        try:
+            socks = []
+            for port in range(base, base + count):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free ports")
+
+
+def daemon_pids(state: Path) -> list[int]:
+    return [int(p.read_text()) for p in (state / "run").glob("*.pid") if p.read_text().strip()]
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A running single-node cluster; its environment (SLURM_CONF) for Snakemake and the Slurm commands."""
+    state = tmp_path_factory.mktemp("slurm")
+    env = tool_env()
+    env["SLURM_LOCAL_PORT"] = str(free_port_base())
+    start = subprocess.run(["bash", str(SLURM_LOCAL), "start", str(state)], env=env, capture_output=True, text=True, timeout=300)
+    if start.returncode != 0:
+        subprocess.run(["bash", str(SLURM_LOCAL), "stop", str(state)], env=env, timeout=120)
+        pytest.fail(f"could not start the Slurm cluster: {start.stderr.strip()}")
+    env["SLURM_CONF"] = re.search(r"SLURM_CONF=(\S+)", start.stdout)[1]
+    env["PATH"] = f"{state / 'bin'}{os.pathsep}{env['PATH']}"
+    pids = daemon_pids(state)
+    assert len(pids) == 5, pids
+    try:
+        yield env
+    finally:
+        subprocess.run(["bash", str(SLURM_LOCAL), "stop", str(state)], env=env, timeout=180)
+        left = [pid for pid in pids if Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text()]
+        assert not left, f"daemons still running after stop: {left}"
+        assert sorted(p.name for p in state.iterdir()) == ["logs"]
+
+
+def slurm_profile(root: Path) -> Path:
+    """profiles/slurm with its commented partition and account lines switched on for this cluster."""
+    text = (SLURM_PROFILE / "config.yaml").read_text()
+    for key in ("slurm_partition", "slurm_account"):
+        text, n = re.subn(rf"^(\s*)# {key}: .*$", rf'\g<1>{key}: "tritex"', text, flags=re.M)
+        assert n == 1, key
+    profile = root / "profile"
+    profile.mkdir()
+    (profile / "config.yaml").write_text(text)
+    return profile
+
+
+def snakemake_slurm(work: Path, profile: Path, target: str) -> list[str]:
+    return [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work), target,
+            "--workflow-profile", str(profile), "--configfile", str(work / "config.yaml")]
+
+
+def finished(proc: subprocess.Popen | subprocess.CompletedProcess, out: str):
+    assert proc.returncode == 0, out[-6000:]
+    return re.search(r"SLURM run ID: (\S+)", out)[1]
+
+
+def sacct(env, run_id: str) -> list[dict]:
+    """The run's Slurm jobs (allocations, not steps) as sacct reports them, in submission order."""
+    fields = "JobIDRaw,Comment,ReqCPUS,ReqMem,Timelimit,State"
+    out = subprocess.run(["sacct", "-X", "-P", "-n", "--name", run_id, "-S", "now-1days", "-o", fields],
+                         env=env, capture_output=True, text=True, check=True, timeout=60).stdout
+    rows = [dict(zip(fields.split(","), line.split("|"))) for line in out.splitlines() if line]
+    for row in rows:
+        row["rule"] = re.match(r"rule_([a-z_]+?)(_wildcards_|$)", row["Comment"])[1]
+    return sorted(rows, key=lambda r: int(r["JobIDRaw"]))
+
+
+@pytest.fixture(scope="module")
+def runs(cluster, tmp_path_factory):
+    """The tiny project run locally (--cores 2) and through Slurm; wall times printed for the README."""
+    local = tiny_project(tmp_path_factory.mktemp("local"))
+    t0 = time.monotonic()
+    run_snakemake(local, TRANSFER, "--cores", "2", "--configfile", str(local / "config.yaml"), timeout=900)
+    t_local = time.monotonic() - t0
+
+    work = tiny_project(tmp_path_factory.mktemp("slurm-run"))
+    t0 = time.monotonic()
+    proc = subprocess.run(snakemake_slurm(work, slurm_profile(work.parent), TRANSFER),
+                          env=cluster, capture_output=True, text=True, timeout=1500)
+    t_slurm = time.monotonic() - t0
+    run_id = finished(proc, proc.stdout + proc.stderr)
+    print(f"\nwall time, tiny project: local --cores 2 {t_local:.0f} s, slurm executor {t_slurm:.0f} s")
+    return local, work, sacct(cluster, run_id)
+
+
+def test_every_job_ran_in_slurm_with_its_declared_resources(runs):
+    _, _, jobs = runs
+    counts = {}
+    for job in jobs:
+        counts[job["rule"]] = counts.get(job["rule"], 0) + 1
+        cpus, mem_mb, minutes = DECLARED[job["rule"]]
+        assert job["State"] == "COMPLETED", job
+        assert (int(job["ReqCPUS"]), job["ReqMem"], job["Timelimit"]) == (cpus, f"{mem_mb}M", f"00:{minutes:02d}:00"), job
+    assert counts == {"normalize": 2, "simplify": 2, "augment": 1, "features": 2, "features_augmented": 1, "train": 1, "transfer": 1}
+
+
+def test_outputs_match_the_local_run(runs):
+    local, work, _ = runs
+    for rel in ("results/features/clownfish.h5", "results/features/shark.h5", "results/features/augmented/clownfish/0.h5",
+                "results/normalized/shark.json", "results/augmented/clownfish/0.json"):
+        assert (local / rel).read_bytes() == (work / rel).read_bytes(), rel
+    with h5py.File(work / "results/features/shark.h5") as fh:
+        assert fh["features"].shape[0] == fh["vertices"].shape[0] > 0
+    assert_same_weights(local / MODEL, work / MODEL)
+    a = trimesh.load(local / TRANSFER, force="mesh")
+    b = trimesh.load(work / TRANSFER, force="mesh")
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    ta = np.asarray(a.visual.material.baseColorTexture, dtype=float)
+    tb = np.asarray(b.visual.material.baseColorTexture, dtype=float)
+    assert ta.shape == tb.shape and ta.shape[0] > 0 and np.abs(ta - tb).mean() < 1.0
+
+
+def squeue(env) -> list[tuple[str, str, str]]:
+    """(job id, comment, state) of every queued or running job."""
+    out = subprocess.run(["squeue", "-h", "-o", "%i|%k|%T"], env=env, capture_output=True, text=True, timeout=60).stdout
+    return [tuple(line.split("|")) for line in out.splitlines() if line]
+
+
+def inject_faults(env, done: threading.Event, log: list):
+    """Give the first training job a one-minute time limit and scancel the first transfer job once
+    it has run for two seconds; what was done goes to `log`."""
+    limited = cancelled = None
+    running_since = {}
+    while not done.is_set() and not (limited and cancelled):
+        for job_id, comment, state in squeue(env):
+            if state != "RUNNING":
+                continue
+            if comment.startswith("rule_train") and limited is None:
+                subprocess.run(["scontrol", "update", f"JobId={job_id}", "TimeLimit=1"], env=env, check=True, timeout=60)
+                limited = job_id
+                log.append(("time limit", job_id))
+            if comment.startswith("rule_transfer") and cancelled is None:
+                if time.monotonic() - running_since.setdefault(job_id, time.monotonic()) >= 2:
+                    subprocess.run(["scancel", job_id], env=env, check=True, timeout=60)
+                    cancelled = job_id
+                    log.append(("scancel", job_id))
+        time.sleep(0.5)
+
+
+@pytest.fixture(scope="module")
+def fault_run(runs, cluster, tmp_path_factory):
+    """The clean Slurm run's project without its model and transfer, trained longer, run again with faults."""
+    _, clean, _ = runs
+    work = tmp_path_factory.mktemp("faults") / "project"
+    shutil.copytree(clean, work, ignore=shutil.ignore_patterns(".snakemake", "models", "transfer"))
+    config = yaml.safe_load((work / "config.yaml").read_text())
+    config["train"].update(FAULT_TRAIN)
+    (work / "config.yaml").write_text(yaml.safe_dump(config))
+    done, injected = threading.Event(), []
+    injector = threading.Thread(target=inject_faults, args=(cluster, done, injected), daemon=True)
+    injector.start()
+    try:
+        proc = subprocess.run(snakemake_slurm(work, slurm_profile(work.parent), TRANSFER),
+                              env=cluster, capture_output=True, text=True, timeout=1500)
+    finally:
+        done.set()
+        injector.join(timeout=60)
+    run_id = finished(proc, proc.stdout + proc.stderr)
+    return work, sacct(cluster, run_id), dict(injected)
+
+
+def test_training_killed_at_its_time_limit_resumes_from_its_checkpoint(fault_run):
+    work, jobs, injected = fault_run
+    train = [j for j in jobs if j["rule"] == "train"]
+    assert [j["JobIDRaw"] for j in train][0] == injected["time limit"]
+    assert [(j["State"], j["ReqMem"]) for j in train] == [("TIMEOUT", "6000M"), ("COMPLETED", "12000M")]
+    log = (work / "results/logs/train/fish/clownfish.log").read_text()
+    resumed = int(re.search(r"resuming from \S+clownfish\.partial\.pt at step (\d+)", log)[1])
+    assert 0 < resumed < FAULT_TRAIN["steps"] and resumed % FAULT_TRAIN["checkpoint_every"] == 0
+    assert f"trained {FAULT_TRAIN['steps'] - resumed} steps" in log
+    ckpt = checkpoint(work / MODEL)
+    assert [h[0] for h in ckpt["history"]] == list(range(1, FAULT_TRAIN["steps"] + 1))
+    assert not (work / "results/models/fish/clownfish.partial.pt").exists()
+
+
+def test_cancelled_job_is_retried_and_the_run_completes(fault_run):
+    work, jobs, injected = fault_run
+    transfer = [j for j in jobs if j["rule"] == "transfer"]
+    assert transfer[0]["JobIDRaw"] == injected["scancel"]
+    assert [(j["State"].split()[0], j["ReqMem"]) for j in transfer] == [("CANCELLED", "4000M"), ("COMPLETED", "8000M")]
+    mesh = trimesh.load(work / TRANSFER, force="mesh")
+    assert len(mesh.faces) > 0 and mesh.visual.material.baseColorTexture is not None
