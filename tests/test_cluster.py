@@ -65,8 +65,8 @@ FAKE_SLURM = r'''
 """A stand-in for the Slurm commands the snakemake slurm executor calls, for one machine.
 
 sbatch logs its arguments, starts the --wrap command as a detached process (its own session, as a
-job on a node) and prints a job id; sacct reports COMPLETED/FAILED/RUNNING from the exit code that
-process leaves; srun drops its options and runs the command. Everything lives beside this script.
+job on a node) and prints a job id; sacct and squeue report COMPLETED/FAILED/RUNNING from the exit
+code that process leaves; srun drops its options and runs the command. Everything lives beside this script.
 """
 import json, os, subprocess, sys, time
 from pathlib import Path
@@ -93,14 +93,14 @@ if tool == "sbatch":
         subprocess.Popen(["bash", "-c", runner, "_", wrap, str(JOBS / f"{job_id}.exit")], cwd=workdir, env=env,
                          stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     print(job_id)
+elif tool in ("sacct", "squeue") and ("JobIdRaw,State" in " ".join(args) or "%i|%T" in " ".join(args)):
+    for cmd in sorted(JOBS.glob("*.cmd")):
+        exit_file = cmd.with_suffix(".exit")
+        state = "RUNNING" if not exit_file.exists() else ("COMPLETED" if exit_file.read_text().strip() == "0" else "FAILED")
+        print(f"{cmd.stem}|{state}")
 elif tool == "sacct":
     line = " ".join(args)
-    if "JobIdRaw,State" in line:
-        for cmd in sorted(JOBS.glob("*.cmd")):
-            exit_file = cmd.with_suffix(".exit")
-            state = "RUNNING" if not exit_file.exists() else ("COMPLETED" if exit_file.read_text().strip() == "0" else "FAILED")
-            print(f"{cmd.stem}|{state}")
-    elif "nodelist" in line:
+    if "nodelist" in line:
         print("localhost")
     else:
         print("tritex")

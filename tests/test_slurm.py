@@ -4,8 +4,8 @@ shipped profiles/slurm (only partition and account filled in).
 
 - a clean run: sacct lists every job with the resources its rule declares, and the outputs match a
   local run of the same project (features and weights byte for byte, texture within tolerance);
-- a run with faults: Slurm kills the training job at its time limit and the retry resumes from the
-  partial checkpoint; a transfer job cancelled with scancel midway is retried; the run completes.
+- a run with faults: Slurm kills the training job at its time limit, cut short once the job has
+  written a partial checkpoint, and the retry resumes from that checkpoint; a transfer job cancelled with scancel midway is retried; the run completes.
 
 The cluster must start: a failure to start it fails the test, it is never skipped. About ten
 minutes on two shared cores: python -m pytest -q -m slow tests/test_slurm.py (-s prints timings).
@@ -40,8 +40,9 @@ DECLARED = {
     "normalize": (1, 2000, 10), "simplify": (1, 2000, 10), "augment": (1, 1000, 5), "features": (1, 3000, 60),
     "features_augmented": (1, 3000, 60), "train": (2, 6000, 30), "transfer": (1, 4000, 30),
 }
-# The fault run trains long enough to outlive a one-minute time limit (Slurm checks it every 30 s).
-FAULT_TRAIN = {"steps": 300, "checkpoint_every": 10}
+# The fault run trains long enough to be running when Slurm next checks time limits (every 30 s)
+# after its first partial checkpoint.
+FAULT_TRAIN = {"steps": 200, "checkpoint_every": 5}
 
 
 def free_port_base(count=4) -> int:
@@ -147,7 +148,7 @@ def test_every_job_ran_in_slurm_with_its_declared_resources(runs):
         counts[job["rule"]] = counts.get(job["rule"], 0) + 1
         cpus, mem_mb, minutes = DECLARED[job["rule"]]
         assert job["State"] == "COMPLETED", job
-        assert (int(job["ReqCPUS"]), job["ReqMem"], job["Timelimit"]) == (cpus, f"{mem_mb}M", f"00:{minutes:02d}:00"), job
+        assert (int(job["ReqCPUS"]), job["ReqMem"], job["Timelimit"]) == (cpus, f"{mem_mb}M", f"{minutes // 60:02d}:{minutes % 60:02d}:00"), job
     assert counts == {"normalize": 2, "simplify": 2, "augment": 1, "features": 2, "features_augmented": 1, "train": 1, "transfer": 1}
 
 
@@ -173,17 +174,18 @@ def squeue(env) -> list[tuple[str, str, str]]:
     return [tuple(line.split("|")) for line in out.splitlines() if line]
 
 
-def inject_faults(env, done: threading.Event, log: list):
-    """Give the first training job a one-minute time limit and scancel the first transfer job once
-    it has run for two seconds; what was done goes to `log`."""
+def inject_faults(env, partial: Path, done: threading.Event, log: list):
+    """Once the first training job has written its partial checkpoint, cut its time limit to zero
+    (Slurm kills it at its next check); scancel the first transfer job once it has run for two
+    seconds. What was done goes to `log`."""
     limited = cancelled = None
     running_since = {}
     while not done.is_set() and not (limited and cancelled):
         for job_id, comment, state in squeue(env):
             if state != "RUNNING":
                 continue
-            if comment.startswith("rule_train") and limited is None:
-                subprocess.run(["scontrol", "update", f"JobId={job_id}", "TimeLimit=1"], env=env, check=True, timeout=60)
+            if comment.startswith("rule_train") and limited is None and partial.exists():
+                subprocess.run(["scontrol", "update", f"JobId={job_id}", "TimeLimit=0"], env=env, check=True, timeout=60)
                 limited = job_id
                 log.append(("time limit", job_id))
             if comment.startswith("rule_transfer") and cancelled is None:
@@ -204,7 +206,8 @@ def fault_run(runs, cluster, tmp_path_factory):
     config["train"].update(FAULT_TRAIN)
     (work / "config.yaml").write_text(yaml.safe_dump(config))
     done, injected = threading.Event(), []
-    injector = threading.Thread(target=inject_faults, args=(cluster, done, injected), daemon=True)
+    partial = work / "results/models/fish/clownfish.partial.pt"
+    injector = threading.Thread(target=inject_faults, args=(cluster, partial, done, injected), daemon=True)
     injector.start()
     try:
         proc = subprocess.run(snakemake_slurm(work, slurm_profile(work.parent), TRANSFER),

@@ -16,6 +16,11 @@ show-failed-logs: true
 # cost each level of our chains of short jobs 40 s on a real cluster; 10 s is still one sacct call
 # per 10 s for the whole run.
 slurm-init-seconds-before-status-checks: 10
+# Job states from squeue, not sacct: sacct reports a job cancelled with scancel as "CANCELLED by
+# <uid>", which the plugin (2.8.0) does not recognise, so it would wait for that job forever. squeue
+# sees finished jobs for MinJobAge (Slurm's default 300 s, above the plugin's longest poll interval,
+# 180 s); the plugin goes back to sacct by itself where MinJobAge is shorter than three intervals.
+slurm-status-command: squeue
 
 # Every rule declares threads, mem_mb and runtime (minutes); these defaults only cover rules that
 # do not. cpus_per_task follows the rule's threads (the rule passes the same number to `--threads`).
