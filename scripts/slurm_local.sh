@@ -5,7 +5,7 @@
 #   scripts/slurm_local.sh start [STATE_DIR]   prints the `export SLURM_CONF=... PATH=...` to use it
 #   scripts/slurm_local.sh stop  [STATE_DIR]   cancels the jobs, stops every daemon, removes the state
 #
-# munged, MariaDB, slurmdbd (accounting: the executor plugin polls job states with sacct),
+# munged, MariaDB, slurmdbd (accounting, for sacct and sacctmgr, which the executor plugin uses),
 # slurmctld and one slurmd named localhost with 2 CPUs and the machine's memory. Everything lives in
 # STATE_DIR (default ${TMPDIR:-/tmp}/tritex-slurm-$USER) and runs as the calling user, root or not;
 # only logs/ survives `stop`. Ports: SLURM_LOCAL_PORT (default 26817) for slurmctld, +1 slurmd,
@@ -22,6 +22,8 @@ export SLURM_CONF=$STATE/etc/slurm.conf
 
 die() { echo "slurm_local.sh: $*" >&2; exit 1; }
 
+# The Slurm client commands, wrapped in $STATE/bin.
+CLIENTS="sbatch srun sacct sacctmgr scancel scontrol sinfo squeue sshare"
 # The daemons in start order, each with its pid file.
 DAEMONS=(munged mariadbd slurmdbd slurmctld slurmd)
 pidfile() { echo "$STATE/run/$1.pid"; }
@@ -43,12 +45,15 @@ stop_daemon() {
 stop() {
   [ -d "$STATE" ] || return 0
   if [ -f "$SLURM_CONF" ] && [ -f "$(pidfile slurmctld)" ]; then
-    scancel --full --user="$USER_NAME" 2>/dev/null || true
-    for _ in $(seq 30); do [ -z "$(squeue -h -o %i 2>/dev/null)" ] && break; sleep 0.5; done
+    timeout 20 scancel --full --user="$USER_NAME" 2>/dev/null || true
+    for _ in $(seq 30); do [ -z "$(timeout 5 squeue -h -o %i 2>/dev/null)" ] && break; sleep 0.5; done
   fi
   for ((i = ${#DAEMONS[@]} - 1; i >= 0; i--)); do stop_daemon "${DAEMONS[$i]}"; done
-  find "$STATE" -mindepth 1 -maxdepth 1 ! -name logs -exec rm -rf {} +
+  rm -rf "${STATE:?}"/{bin,etc,run,munge,db,ctld,spool}
 }
+
+# A command that start needs, and the Debian package that has it.
+need() { command -v "$1" >/dev/null || die "$1 not found: install the Debian package $2 (scripts/install_slurm.sh installs them all)"; }
 
 # Wait up to $1 seconds for the command after it to succeed; on timeout name the daemon's log.
 wait_for() {
@@ -60,9 +65,12 @@ wait_for() {
 port_busy() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
 
 start() {
-  for tool in munged mariadb-install-db mariadbd mariadb slurmdbd slurmctld slurmd sbatch sacct sacctmgr scontrol; do
-    command -v "$tool" >/dev/null || die "$tool not found: install the Debian packages slurm-wlm slurmdbd munge mariadb-server (scripts/install_slurm.sh)"
-  done
+  need munged munge
+  for tool in mariadbd mariadb-install-db mariadb mariadb-admin; do need "$tool" mariadb-server; done
+  need slurmdbd slurmdbd
+  need slurmctld slurmctld
+  need slurmd slurmd
+  for tool in $CLIENTS; do need "$tool" slurm-client; done
   for p in "$PORT" $((PORT + 1)) $((PORT + 2)) $((PORT + 3)); do
     port_busy "$p" && die "port $p on 127.0.0.1 is in use: set SLURM_LOCAL_PORT to a free range of 4 ports"
   done
@@ -151,7 +159,7 @@ EOF
   # The plugin's job step drops SLURM_CONF before it calls srun inside a job, so the client
   # commands find this cluster's configuration through wrappers on PATH instead.
   mkdir -p "$STATE/bin"
-  for tool in sbatch srun sacct sacctmgr scancel scontrol sinfo squeue sshare; do
+  for tool in $CLIENTS; do
     printf '#!/bin/sh\nSLURM_CONF=%s exec %s "$@"\n' "$SLURM_CONF" "$(command -v "$tool")" > "$STATE/bin/$tool"
     chmod +x "$STATE/bin/$tool"
   done

@@ -5,7 +5,8 @@ shipped profiles/slurm (only partition and account filled in).
 - a clean run: sacct lists every job with the resources its rule declares, and the outputs match a
   local run of the same project (features and weights byte for byte, texture within tolerance);
 - a run with faults: Slurm kills the training job at its time limit, cut short once the job has
-  written a partial checkpoint, and the retry resumes from that checkpoint; a transfer job cancelled with scancel midway is retried; the run completes.
+  written a partial checkpoint, and the retry resumes from that checkpoint; a transfer job
+  cancelled with scancel midway is retried; the run completes.
 
 The cluster must start: a failure to start it fails the test, it is never skipped. About ten
 minutes on two shared cores: python -m pytest -q -m slow tests/test_slurm.py (-s prints timings).
@@ -24,6 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import snakemake_executor_plugin_slurm  # noqa: F401  (missing, it fails here instead of skipping in test_cluster)
 import trimesh
 import yaml
 
@@ -31,7 +33,6 @@ from conftest import REPO, run_snakemake, tool_env
 from test_cluster import SLURM_PROFILE, TRANSFER, assert_same_weights, checkpoint, tiny_project
 
 pytestmark = pytest.mark.slow
-pytest.importorskip("snakemake_executor_plugin_slurm")
 
 SLURM_LOCAL = REPO / "scripts" / "slurm_local.sh"
 MODEL = "results/models/fish/clownfish.pt"
@@ -107,7 +108,9 @@ def snakemake_slurm(work: Path, profile: Path, target: str) -> list[str]:
             "--workflow-profile", str(profile), "--configfile", str(work / "config.yaml")]
 
 
-def finished(proc: subprocess.Popen | subprocess.CompletedProcess, out: str):
+def run_id_of(proc: subprocess.CompletedProcess) -> str:
+    """The SLURM run ID (every job's name) of a Snakemake run that must have succeeded."""
+    out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-6000:]
     return re.search(r"SLURM run ID: (\S+)", out)[1]
 
@@ -136,7 +139,7 @@ def runs(cluster, tmp_path_factory):
     proc = subprocess.run(snakemake_slurm(work, slurm_profile(work.parent), TRANSFER),
                           env=cluster, capture_output=True, text=True, timeout=1500)
     t_slurm = time.monotonic() - t0
-    run_id = finished(proc, proc.stdout + proc.stderr)
+    run_id = run_id_of(proc)
     print(f"\nwall time, tiny project: local --cores 2 {t_local:.0f} s, slurm executor {t_slurm:.0f} s")
     return local, work, sacct(cluster, run_id)
 
@@ -215,7 +218,7 @@ def fault_run(runs, cluster, tmp_path_factory):
     finally:
         done.set()
         injector.join(timeout=60)
-    run_id = finished(proc, proc.stdout + proc.stderr)
+    run_id = run_id_of(proc)
     return work, sacct(cluster, run_id), dict(injected)
 
 
