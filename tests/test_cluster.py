@@ -65,8 +65,8 @@ FAKE_SLURM = r'''
 """A stand-in for the Slurm commands the snakemake slurm executor calls, for one machine.
 
 sbatch logs its arguments, starts the --wrap command as a detached process (its own session, as a
-job on a node) and prints a job id; sacct reports COMPLETED/FAILED/RUNNING from the exit code that
-process leaves; srun drops its options and runs the command. Everything lives beside this script.
+job on a node) and prints a job id; sacct and squeue report COMPLETED/FAILED/RUNNING from the exit
+code that process leaves; srun drops its options and runs the command. Everything lives beside this script.
 """
 import json, os, subprocess, sys, time
 from pathlib import Path
@@ -93,14 +93,14 @@ if tool == "sbatch":
         subprocess.Popen(["bash", "-c", runner, "_", wrap, str(JOBS / f"{job_id}.exit")], cwd=workdir, env=env,
                          stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     print(job_id)
+elif tool in ("sacct", "squeue") and ("JobIdRaw,State" in " ".join(args) or "%i|%T" in " ".join(args)):
+    for cmd in sorted(JOBS.glob("*.cmd")):
+        exit_file = cmd.with_suffix(".exit")
+        state = "RUNNING" if not exit_file.exists() else ("COMPLETED" if exit_file.read_text().strip() == "0" else "FAILED")
+        print(f"{cmd.stem}|{state}")
 elif tool == "sacct":
     line = " ".join(args)
-    if "JobIdRaw,State" in line:
-        for cmd in sorted(JOBS.glob("*.cmd")):
-            exit_file = cmd.with_suffix(".exit")
-            state = "RUNNING" if not exit_file.exists() else ("COMPLETED" if exit_file.read_text().strip() == "0" else "FAILED")
-            print(f"{cmd.stem}|{state}")
-    elif "nodelist" in line:
+    if "nodelist" in line:
         print("localhost")
     else:
         print("tritex")
@@ -213,15 +213,19 @@ def test_feature_files_are_bit_identical(runs):
             assert fh["features"].shape[0] == fh["vertices"].shape[0] > 0
 
 
-@slow
-def test_model_weights_are_identical(runs):
-    local, cluster = runs
-    a = checkpoint(local / "results/models/fish/clownfish.pt")
-    b = checkpoint(cluster / "results/models/fish/clownfish.pt")
+def assert_same_weights(path_a: Path, path_b: Path):
+    """Two checkpoints hold exactly the same weights and feature PCA."""
+    a, b = checkpoint(path_a), checkpoint(path_b)
     assert a["model_state"].keys() == b["model_state"].keys() and len(a["model_state"]) > 4
     assert all(torch.equal(a["model_state"][k], b["model_state"][k]) for k in a["model_state"])
     assert a["pca"].keys() == b["pca"].keys()
     assert all(np.array_equal(np.asarray(a["pca"][k]), np.asarray(b["pca"][k])) for k in a["pca"])
+
+
+@slow
+def test_model_weights_are_identical(runs):
+    local, cluster = runs
+    assert_same_weights(local / "results/models/fish/clownfish.pt", cluster / "results/models/fish/clownfish.pt")
 
 
 @slow
