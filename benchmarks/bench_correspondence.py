@@ -11,7 +11,7 @@ and written in the target's original frame. Methods:
   fmap          the dense correspondence (`tritex transfer --method fmap`)
   nn            nearest source sample in feature space, after the automatic alignment
                 (`--method nn --align auto`, no model)
-  nn, no align  the same without the alignment
+  nn, no align  the same without the alignment (rotated targets only, unless --no-align-row)
   nearest point each point takes the colour of the nearest source surface point in the
                 normalized frame (200k area-uniform source samples)
   network       with --network-steps N: a cpu-preset model trained for N steps on the
@@ -27,11 +27,13 @@ this comparison, where an exact copy's resampling differences are invisible).
 
 Run: .venv/bin/python benchmarks/bench_correspondence.py [--quick] [--meshes NAME ...] [--network-steps N]
 Writes results/bench/correspondence.md, correspondence.csv (category means) and
-correspondence_pairs.csv. --quick: one mesh per category, bend and rotate only, 128^2 views.
+correspondence_pairs.csv. Scores per target are cached under the work folder, keyed by a hash
+of the code that makes them, so runs over subsets (e.g. two at once, one per core) add up. --quick: one mesh per category, bend and rotate only, 128^2 views.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -69,6 +71,22 @@ def prepare(raw, folder: Path, fcfg, faces: int):
     return prepare_raw(raw, folder, faces, fcfg)
 
 
+# The modules that make the scores: the methods, the features they read, the deformations and the scoring.
+SCORED_CODE = ("correspond.py", "transfer.py", "features/*.py", "deform.py", "evaluate.py", "metrics.py", "render.py",
+               "bake.py")
+
+
+def code_hash() -> str:
+    """Hash of the code that makes the scores: cached scores are reused only for it."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for pattern in SCORED_CODE:
+        for path in sorted((common.REPO / "tritex").glob(pattern)):
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def nearest_point(source_mesh, samples: int = 200000):
     import numpy as np
     import trimesh
@@ -101,6 +119,7 @@ def main(argv=None):
     p.add_argument("--network-steps", type=int, default=0, help="also train a network for this many steps (0: no network)")
     p.add_argument("--network-meshes", nargs="+", default=["spot"], choices=sorted(TEXTURED))
     p.add_argument("--eval-size", type=int, help="evaluation view size (default 256; quick 128)")
+    p.add_argument("--no-align-row", action="store_true", help="score nn without alignment on every target (default: rotated ones)")
     a = p.parse_args(argv)
     common.set_threads(a.threads)
 
@@ -123,6 +142,7 @@ def main(argv=None):
     faces = resolved["simplify"]["faces"]
     settings = BakeSettings.from_section(resolved["bake"])
     rows, timings = [], []
+    key = code_hash()
     for name in names:
         category, rel = TEXTURED[name]
         gt_dir = work / "gt" / name
@@ -141,10 +161,19 @@ def main(argv=None):
         targets = [("self", common.mesh_file(rel), common.mesh_file(rel))]
         targets += [(r["deformation"], r["bare"], r["gt"]) for r in manifest]
         for deformation, bare, gt in targets:
-            prepared = prepare(bare, work / "prepared" / f"{name}__{deformation}", fcfg, faces)
             results = work / "results" / f"{name}__{deformation}"
+            cache = results / f"scores_{key}_{a.network_steps if model is not None else 0}.json"
+            if cache.exists():
+                cached = json.loads(cache.read_text())
+                rows += cached["rows"]
+                timings += cached["timings"]
+                continue
+            prepared = prepare(bare, work / "prepared" / f"{name}__{deformation}", fcfg, faces)
             results.mkdir(parents=True, exist_ok=True)
-            runs = [("fmap", "fmap", "none", None), ("nn", "nn", "auto", None), ("nn, no align", "nn", "none", None)]
+            first_row, first_timing = len(rows), len(timings)
+            runs = [("fmap", "fmap", "none", None), ("nn", "nn", "auto", None)]
+            if a.no_align_row or deformation in ROTATED_PAIRS:
+                runs.append(("nn, no align", "nn", "none", None))
             if model is not None:
                 runs.append(("network", "network", "auto", model))
             for label, method, align, m in runs:
@@ -156,7 +185,8 @@ def main(argv=None):
             glb = results / "nearest_point.glb"
             export_glb(bake(load_mesh(prepared[0]), point_field, settings), glb, read_frame(prepared[2]))
             rows.append(scored(category, name, deformation, "nearest point", evaluate_pair(source_files[0], glb, prepared[2], gt, size)))
-            print(" ".join(f"{r['source']}/{r['target']} {r['method']}: {r['psnr']:.2f} dB" for r in rows[-len(runs) - 1:]), flush=True)
+            print(" ".join(f"{r['source']}/{r['target']} {r['method']}: {r['psnr']:.2f} dB" for r in rows[first_row:]), flush=True)
+            cache.write_text(json.dumps({"rows": rows[first_row:], "timings": timings[first_timing:]}))
 
     methods = list(dict.fromkeys(r["method"] for r in rows))
     deformed = [r for r in rows if r["target"] != "self"]

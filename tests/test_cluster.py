@@ -134,6 +134,7 @@ def tiny_project(root: Path) -> Path:
         "triplane": {"resolution": 16, "pe_frequencies": 2},
         "model": {"channels": 8, "unet_channels": [8, 16], "groups": 4, "mlp_hidden": 16},
         "bake": {"size": 64},
+        "transfer": {"method": "network", "align": "none"},  # the trained path, the one clusters must reproduce
     }
     (root / "config.yaml").write_text(yaml.safe_dump(config))
     return root

@@ -23,6 +23,7 @@ TINY = {
     "features": {"dims": 8},
     "bake": {"size": 64},
     "evaluation": {"size": 64},
+    "transfer": {"compare": ["network"]},  # the preset's fmap, and the trained network beside it
 }
 
 
@@ -73,16 +74,20 @@ def test_end_to_end_then_config_edits(tmp_path):
     assert (res / "features" / "augmented" / "clownfish" / "0.h5").exists()
     assert not (res / "augmented" / "shark").exists()
     assert (res / "models" / "fish" / "clownfish.pt").exists()
-    out = trimesh.load(res / "transfer" / "fish" / "clownfish" / "shark.glb", force="mesh")
+    assert (res / "maps" / "fish" / "clownfish" / "shark.h5").exists()
+    assert (res / "report" / "maps" / "fish" / "clownfish" / "shark.png").exists()
     original = trimesh.load(work / "meshes" / "shark.glb", force="mesh")
-    assert np.allclose(out.bounds, original.bounds, atol=1e-4)  # back in the original frame
-    assert out.visual.kind == "texture"
+    for result in (res / "transfer" / "fish" / "clownfish" / "shark.glb", res / "compare" / "network" / "fish" / "clownfish" / "shark.glb"):
+        out = trimesh.load(result, force="mesh")
+        assert np.allclose(out.bounds, original.bounds, atol=1e-4)  # back in the original frame
+        assert out.visual.kind == "texture"
     scene_in, scene_out = trimesh.load(DEMO / "scenes" / "farm.glb"), trimesh.load(res / "scenes" / "farm.glb")
     assert sorted(scene_in.graph.nodes_geometry) == sorted(scene_out.graph.nodes_geometry)
     assert "warning" in proc.stderr and "nothing_*" in proc.stderr  # the glob that matches nothing
     with open(res / "eval" / "metrics.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert [(r["category"], r["source"], r["target"]) for r in rows] == [("fish", "clownfish", "shark")]
+    assert sorted((r["category"], r["source"], r["target"], r["method"]) for r in rows) == [
+        ("fish", "clownfish", "shark", "fmap"), ("fish", "clownfish", "shark", "network")]
     assert 0 <= float(rows[0]["hist_to_source"]) <= 1
     html = (res / "report" / "index.html").read_text()
     assert html.count("<img") >= 6 and "farm" in html
@@ -99,10 +104,12 @@ def test_end_to_end_then_config_edits(tmp_path):
     write_config(work, config)
     jobs = planned_jobs(run_snakemake(work, "-n", "--cores", "2", *cfg))
     assert "train" not in jobs and "features_augmented" not in jobs
-    for rule in ("normalize", "simplify", "features", "transfer", "evaluate_pair"):
+    for rule in ("normalize", "simplify", "features", "transfer", "transfer_compare", "correspond", "map_picture",
+                 "evaluate_pair", "evaluate_pair_compare"):
         assert jobs.get(rule) == 1, jobs
-    assert set(jobs) <= {"normalize", "simplify", "features", "triplane", "feature_picture", "transfer",
-                         "transfer_sheet", "evaluate_pair", "evaluate", "gallery", "all"}, jobs
+    assert set(jobs) <= {"normalize", "simplify", "features", "triplane", "feature_picture", "transfer", "transfer_compare",
+                         "correspond", "map_picture", "transfer_sheet", "compare_sheet", "evaluate_pair",
+                         "evaluate_pair_compare", "evaluate", "gallery", "all"}, jobs
 
     # A broken target fails with a clear error; every other output is produced or left untouched.
     (work / "meshes" / "broken.off").write_text("OFF\n4 2 0\n0 0 0\n1 0 0\nnan 1 0\n0 0 1\n3 0 1 2\n3 0 1 3\n")
@@ -122,9 +129,9 @@ def test_end_to_end_then_config_edits(tmp_path):
 
 def test_one_shot_run_caches_and_adds_one_target(tmp_path):
     out = tmp_path / "out"
-    settings = json.dumps({k: v for k, v in TINY.items() if k != "evaluation"})
+    settings = json.dumps({k: v for k, v in TINY.items() if k not in ("evaluation", "transfer")})
     base = [sys.executable, "-m", "tritex", "run", "--source", str(DEMO / "fish" / "clownfish.glb"), "--out", str(out),
-            "--method", "nn", "--settings", settings, "--target", str(DEMO / "fish" / "shark.glb")]
+            "--method", "network", "--settings", settings, "--target", str(DEMO / "fish" / "shark.glb")]
     proc = subprocess.run(base, env=tool_env(), capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     first = out / "shark.glb"
@@ -138,6 +145,16 @@ def test_one_shot_run_caches_and_adds_one_target(tmp_path):
     assert model.stat().st_mtime_ns == stamps[1]
     assert (out / "results" / "transfer" / "run" / "clownfish" / "shark.glb").stat().st_mtime_ns == stamps[2]
     assert "rule train" not in proc.stdout + proc.stderr
+
+
+def test_one_shot_nn_needs_no_model(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "tritex", "run", "--source", str(DEMO / "fish" / "clownfish.glb"),
+                           "--out", str(out), "--method", "nn", "--settings", json.dumps({"bake": {"size": 64}}),
+                           "--target", str(DEMO / "fish" / "shark.glb")], env=tool_env(), capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert trimesh.load(out / "shark.glb", force="mesh").visual.kind == "texture"
+    assert not (out / "results" / "models").exists()
 
 
 def test_demo_config_dry_run_lists_every_stage():
