@@ -119,6 +119,8 @@ def main(argv=None):
     p.add_argument("--network-steps", type=int, default=0, help="also train a network for this many steps (0: no network)")
     p.add_argument("--network-meshes", nargs="+", default=["spot"], choices=sorted(TEXTURED))
     p.add_argument("--eval-size", type=int, help="evaluation view size (default 256; quick 128)")
+    p.add_argument("--cached-only", action="store_true",
+                   help="report only the targets whose scores are cached for this code (no computing); lists the rest")
     p.add_argument("--no-align-row", action="store_true", help="score nn without alignment on every target (default: rotated ones)")
     a = p.parse_args(argv)
     common.set_threads(a.threads)
@@ -141,11 +143,22 @@ def main(argv=None):
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
     faces = resolved["simplify"]["faces"]
     settings = BakeSettings.from_section(resolved["bake"])
-    rows, timings = [], []
+    rows, timings, missing = [], [], []
     key = code_hash()
     for name in names:
         category, rel = TEXTURED[name]
         gt_dir = work / "gt" / name
+        with_network = bool(a.network_steps and name in a.network_meshes)
+        if a.cached_only:
+            for deformation in ["self"] + deformations:
+                cache = work / "results" / f"{name}__{deformation}" / f"scores_{key}_{a.network_steps if with_network else 0}.json"
+                if cache.exists():
+                    cached = json.loads(cache.read_text())
+                    rows += cached["rows"]
+                    timings += cached["timings"]
+                else:
+                    missing.append(f"{name}/{deformation}")
+            continue
         manifest = make_benchmark({"meshes": {name: str(common.mesh_file(rel))}, "deformations": deformations, "seed": 0,
                                    "params": {k: v for k, v in ROTATE.items() if k in deformations}}, gt_dir)
         for r in manifest:
@@ -154,7 +167,7 @@ def main(argv=None):
         source = SourceAsset.load(source_files[0], source_files[1])
         point_field = nearest_point(source.mesh)
         model = None
-        if a.network_steps and name in a.network_meshes:
+        if with_network:
             model_path = common.tiny_model(work / "models" / f"{name}_{a.network_steps}", common.mesh_file(rel), a.network_steps,
                                            view_bank=48, threads=a.threads)
             model = load_model(model_path, "cpu")
@@ -237,7 +250,8 @@ def main(argv=None):
     digits = {"psnr": 2, "sharpness": 3, "hist_to_source": 4, "mean_s": 2, "max_s": 2}
     markdown = "\n\n".join([
         "# Correspondence on ground-truth targets",
-        f"Sources: {', '.join(names)}; deformations: {', '.join(deformations)}; evaluation {size}^2, 10 views.",
+        f"Sources: {', '.join(names)}; deformations: {', '.join(deformations)}; evaluation {size}^2, 10 views."
+        + (f" Not measured (no cached scores): {', '.join(missing)}." if missing else ""),
         "## Deformed targets, by category\n\n" + common.table(summary, digits=digits),
         "## By target (mean of categories)\n\n" + common.table(by_deformation, digits=digits),
         "## Goals\n\n" + common.table(check_rows),
