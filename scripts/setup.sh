@@ -11,6 +11,11 @@ if [ "$(id -u)" != 0 ] && command -v sudo >/dev/null 2>&1; then SUDO="sudo"; fi
 need_apt=()
 dpkg -s libosmesa6 >/dev/null 2>&1 || need_apt+=(libosmesa6)
 command -v node >/dev/null 2>&1 || need_apt+=(nodejs npm)
+# Real clients for tests/test_clients.py: headless Chromium (with its WebDriver) opens the gallery,
+# Blender imports and renders the GLBs (its glTF importer needs Debian's numpy).
+for pkg in chromium chromium-driver blender python3-numpy; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
+done
 if [ ${#need_apt[@]} -gt 0 ]; then
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}"
@@ -26,5 +31,9 @@ PYTHON=${PYTHON:-python3}
 # Khronos glTF validator (npm), used by the tests to check exported GLBs.
 if command -v npm >/dev/null 2>&1 && [ -f tools/gltf-validate/package.json ]; then
   (cd tools/gltf-validate && { [ -d node_modules/gltf-validator ] || npm ci --silent --no-audit --no-fund; })
+fi
+# <model-viewer> (npm), copied into results/report/ by the gallery.
+if command -v npm >/dev/null 2>&1 && [ -f tools/model-viewer/package.json ]; then
+  (cd tools/model-viewer && { [ -d node_modules/@google/model-viewer ] || npm ci --silent --no-audit --no-fund; })
 fi
 echo "tritex setup complete: activate with '. .venv/bin/activate'"

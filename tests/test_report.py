@@ -248,3 +248,128 @@ def test_build_gallery_rejects_bad_sections(tmp_path):
     with pytest.raises(ValueError, match="table"):
         build_gallery(tmp_path, [{"title": "t", "table": ["row"]}])
     assert not (tmp_path / "index.html").exists()
+
+
+class _Viewers(HTMLParser):
+    """Rows of the gallery: each row's model-viewer attributes, picture classes and score rows."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows, self.checkboxes, self.scripts = [], [], []
+        self._in_scores = False
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "div" and a.get("class") == "row":
+            self.rows.append({"viewers": [], "pictures": [], "scores": []})
+        elif tag == "model-viewer":
+            self.rows[-1]["viewers"].append(a)
+        elif tag == "figure" and (a.get("class") or "").startswith("pic "):
+            self.rows[-1]["pictures"].append(a["class"].split()[1].removeprefix("pic-"))
+        elif tag == "table" and a.get("class") == "scores":
+            self._in_scores = True
+        elif tag == "tr" and self._in_scores:
+            self.rows[-1]["scores"].append([])
+        elif tag == "input":
+            self.checkboxes.append(a["id"])
+        elif tag == "script":
+            self.scripts.append(a["src"])
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self._in_scores = False
+
+    def handle_data(self, data):
+        if self._in_scores and self.rows[-1]["scores"] and data.strip():
+            self.rows[-1]["scores"][-1].append(data.strip())
+
+
+def _payload_bytes(js: Path) -> tuple[str, bytes]:
+    import base64
+    import re
+
+    m = re.fullmatch(r'tritexModel\("([^"]+)", "([A-Za-z0-9+/=]+)"\);\n', js.read_text())
+    assert m, js
+    return m.group(1), base64.b64decode(m.group(2))
+
+
+def test_gallery_rows_show_every_method_scores_and_toggles(tmp_path, monkeypatch):
+    """The layout the workflow writes with `transfer.compare` and the fmap correspondence pictures
+    (made up here: this branch's workflow runs one method)."""
+    from conftest import DEMO
+
+    from tritex.viewer import standalone_page
+
+    monkeypatch.chdir(tmp_path)
+    source = DEMO / "fish" / "blub.glb"
+    methods = ("network", "nn", "fmap")
+    glbs = {}
+    for t, mesh in (("shark", "shark.glb"), ("clownfish", "clownfish.glb")):
+        for m in methods:
+            glbs[t, m] = tmp_path / "results" / ("transfer" if m == "network" else f"compare/{m}") / "fish" / "blub" / f"{t}.glb"
+            glbs[t, m].parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(DEMO / "fish" / mesh, glbs[t, m])
+
+    def pictures(t):
+        return [
+            {"path": _png(tmp_path / "sheets" / f"{t}.png", 30), "caption": f"blub -> {t}", "toggle": "static"},
+            {"path": _png(tmp_path / "maps" / f"{t}.png", 60), "caption": "correspondence", "toggle": "map"},
+            {"path": _png(tmp_path / "features" / f"{t}.png", 90), "caption": f"{t}: feature PCA", "toggle": "pca"},
+        ]
+
+    rows = [
+        {"label": f"blub -> {t}", "pair": ["fish", "blub", t],
+         "models": [{"path": str(source), "caption": "source blub"}]
+         + [{"path": str(glbs[t, m]), "caption": f"{t} ({m})", "method": m} for m in methods],
+         "pictures": pictures(t)}
+        for t in ("shark", "clownfish")
+    ]
+    metrics = [{"category": "fish", "source": "blub", "target": "shark", "method": m, "psnr": str(20 + i), "ssim": "0.812345"}
+               for i, m in enumerate(methods)]
+    metrics.append({"category": "fish", "source": "blub", "target": "clownfish", "method": "network", "psnr": "nan", "ssim": ""})
+    out = tmp_path / "results" / "report"
+    index = build_gallery(out, [{"title": "Category fish", "rows": rows, "images": []}], metrics=metrics)
+    page = index.read_text()
+    parsed = _Viewers()
+    parsed.feed(page)
+
+    assert parsed.scripts == ["js/model-viewer-umd.min.js", "js/gallery.js"]
+    assert all((out / s).stat().st_size > 1000 for s in parsed.scripts)
+    assert "customElements.define" in (out / "js" / "model-viewer-umd.min.js").read_text()
+    assert parsed.checkboxes == ["t0-static", "t0-map", "t0-pca"]
+    for kind in ("static", "map", "pca"):
+        assert f"#s0:has(#t0-{kind}:checked) .pic-{kind} {{ display: block; }}" in page
+
+    shark, clown = parsed.rows
+    assert [v["alt"] for v in shark["viewers"]] == ["source blub", "shark (network)", "shark (nn)", "shark (fmap)"]
+    assert shark["pictures"] == ["static", "map", "pca"]
+    # Every viewer's payload decodes to the very GLB it stands for; the shared source is written once.
+    expected = [source] + [glbs["shark", m] for m in methods]
+    for viewer, glb in zip(shark["viewers"], expected):
+        key, data = _payload_bytes(out / viewer["data-payload"])
+        assert key == viewer["data-model"] and data == glb.read_bytes()
+        assert "src" not in viewer  # lazy: the page gives it its model when it scrolls into view
+    assert shark["viewers"][0]["data-model"] == clown["viewers"][0]["data-model"]
+    assert len(list((out / "models").glob("*.js"))) == 1 + 2 * len(methods)
+    # Each row carries its own pair's scores, one line per method.
+    assert shark["scores"] == [["method", "psnr", "ssim"], ["network", "20", "0.8123"], ["nn", "21", "0.8123"], ["fmap", "22", "0.8123"]]
+    assert clown["scores"] == [["method", "psnr", "ssim"], ["network", "nan"]]
+
+    # The single-file page for `snakemake --report` refers to nothing beside it.
+    single = standalone_page(index, tmp_path / "single.html").read_text()
+    assert 'src="img/' not in single and 'data-payload="models/' not in single and 'src="js/' not in single
+    assert single.count('data-payload="data:text/javascript;base64,') == 2 * 4
+
+
+def test_gallery_rejects_bad_rows(tmp_path):
+    glb = tmp_path / "a.glb"
+    glb.write_bytes(b"glTF")
+    with pytest.raises(ValueError, match="unknown keys"):
+        build_gallery(tmp_path, [{"title": "t", "rows": [{"label": "r", "modles": []}]}])
+    with pytest.raises(ValueError, match="toggle"):
+        build_gallery(tmp_path, [{"title": "t", "rows": [{"label": "r", "pictures": [{"path": "x.png", "toggle": "uv"}]}]}])
+    with pytest.raises(ValueError, match="pair"):
+        build_gallery(tmp_path, [{"title": "t", "rows": [{"label": "r", "pair": ["fish", "blub"]}]}])
+    with pytest.raises(MeshError, match="missing.glb"):
+        build_gallery(tmp_path, [{"title": "t", "rows": [{"label": "r", "models": [{"path": tmp_path / "missing.glb"}]}]}])
+    assert not (tmp_path / "index.html").exists()

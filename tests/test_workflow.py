@@ -127,6 +127,10 @@ def test_one_shot_run_caches_and_adds_one_target(tmp_path):
             "--method", "nn", "--settings", settings, "--target", str(DEMO / "fish" / "shark.glb")]
     proc = subprocess.run(base, env=tool_env(), capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    # One progress line per change, ending with every job done; Snakemake's own log went to a file.
+    assert re.search(r"^\[\d+/\d+ jobs done\] running: train$", proc.stderr, re.M)
+    assert re.search(r"^\[(\d+)/\1 jobs done\]$", proc.stderr, re.M)
+    assert "rule train:" in (out / "results" / "logs" / "tritex-run.log").read_text()
     first = out / "shark.glb"
     assert trimesh.load(first, force="mesh").visual.kind == "texture"
     model = next((out / "results" / "models").rglob("*.pt"))
@@ -137,7 +141,7 @@ def test_one_shot_run_caches_and_adds_one_target(tmp_path):
     assert (out / "pig.glb").exists()
     assert model.stat().st_mtime_ns == stamps[1]
     assert (out / "results" / "transfer" / "run" / "clownfish" / "shark.glb").stat().st_mtime_ns == stamps[2]
-    assert "rule train" not in proc.stdout + proc.stderr
+    assert "rule train" not in (out / "results" / "logs" / "tritex-run.log").read_text()
 
 
 def test_demo_config_dry_run_lists_every_stage():

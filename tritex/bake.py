@@ -22,6 +22,7 @@ import numpy as np
 
 from .io import Material, Mesh, save_glb
 from .mesh import transformed
+from .progress import stage_bar
 from .render import srgb_to_linear
 
 UV_MODES = ("auto", "own", "xatlas")
@@ -80,7 +81,7 @@ def rasterize_uv(uv: np.ndarray, faces: np.ndarray, size: int, margin: float = E
     best_score = np.full(h * w, -np.inf)
     best_face = np.full(h * w, -1, np.int64)
     overlap = np.zeros(h * w, np.int32)
-    for k0 in range(0, total, _CHUNK):
+    for k0 in stage_bar(range(0, total, _CHUNK), "bake: rasterise UV chunks"):
         k = np.arange(k0, min(k0 + _CHUNK, total), dtype=np.int64)
         f = np.searchsorted(start, k, side="right") - 1
         local = k - start[f]
@@ -205,7 +206,7 @@ def _uv_mesh_and_raster(mesh: Mesh, size: int, uv_mode: str, gutter: int) -> tup
 def query_colors(color_fn, points: np.ndarray, batch_size: int = 65536) -> np.ndarray:
     """color_fn over `points` in batches, checked to be (N, 3) finite, clipped to [0, 1]."""
     out = np.empty((len(points), 3), np.float32)
-    for i in range(0, len(points), batch_size):
+    for i in stage_bar(range(0, len(points), batch_size), "bake: colour texels"):
         chunk = points[i : i + batch_size]
         col = np.asarray(color_fn(chunk), np.float32)
         if col.shape != (len(chunk), 3):

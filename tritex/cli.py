@@ -276,25 +276,34 @@ def _sheet(p):
     return run
 
 
-@command("gallery", "static HTML gallery (index.html) of the report pictures; opens without a server")
+@command("gallery", "HTML gallery (index.html): 3D viewers of every result and the report pictures; opens from disk")
 def _gallery(p):
     p.add_argument("out_dir")
     p.add_argument("--layout", required=True, help="JSON list of sections: {title, text, images: [{path, caption}]}")
     p.add_argument("--metrics", help="metrics CSV to show as a table")
     p.add_argument("--summary", help="summary CSV (category averages) to show as a table")
+    p.add_argument("--scores", help="metrics CSV whose rows are shown beside each pair's viewers")
+    p.add_argument("--standalone", help="also write the whole gallery as this one HTML file (for snakemake --report)")
 
     def run(a):
         import csv
         import json
 
         from .report import build_gallery
+        from .viewer import standalone_page
+
+        def read_csv(path):
+            with open(path, newline="") as fh:
+                return list(csv.DictReader(fh))
 
         sections = json.loads(a.layout)
         for title, path in (("Metrics summary", a.summary), ("Metrics per pair", a.metrics)):
             if path:
-                with open(path, newline="") as fh:
-                    sections.append({"title": title, "table": list(csv.DictReader(fh))})
-        print(f"gallery -> {build_gallery(a.out_dir, sections)}")
+                sections.append({"title": title, "table": read_csv(path)})
+        index = build_gallery(a.out_dir, sections, metrics=read_csv(a.scores) if a.scores else None)
+        print(f"gallery -> {index}")
+        if a.standalone:
+            print(f"gallery -> {standalone_page(index, a.standalone)}")
 
     return run
 

@@ -9,12 +9,12 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 from .config import PACKAGE_DIR, ConfigError
 from .io import MeshError, atomic_path
+from .progress import follow
 
 CATEGORY = "run"
 
@@ -73,7 +73,7 @@ def run(source, targets, out_dir, method: str = "network", preset: str = "cpu", 
         "--configfile", str(config_path), "--cores", str(cores), "--rerun-incomplete", *extra_args,
         *[str(p.relative_to(out_dir)) for p in wanted.values()],
     ]
-    proc = subprocess.run(cmd, env=env)
+    proc = follow(cmd, out_dir / "results" / "logs" / "tritex-run.log", env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"the workflow failed (exit {proc.returncode}); see the logs under {out_dir / 'results' / 'logs'}")
     written = []

@@ -26,6 +26,7 @@ from PIL import Image
 
 from . import weights_dir
 from .aggregate import disparity_image, normal_image, render_views, unproject_to_vertices
+from ..progress import stage_bar
 from .dino import load_dino, patch_features, torch_dtype
 
 
@@ -123,7 +124,7 @@ def diff3f_features(mesh, cfg, return_images: bool = False):
     dino = load_dino(weights_dir(cfg, "dino", "diff3f"), cfg.device)
     cams, gbs, radius = render_views(mesh, cfg, size=cfg.diff3f_size)
     maps, images = [], []
-    for i, (cam, gb) in enumerate(zip(cams, gbs)):
+    for i, (cam, gb) in enumerate(stage_bar(zip(cams, gbs), "diff3f views", total=len(cams))):
         depth = np.repeat(disparity_image(gb, cam, radius)[..., None], 3, axis=-1)
         control = [_pil(depth), _pil(normal_image(gb, cam))]
         fmap, image = view_feature_map(pipe, dino, control, cfg, cfg.seed + i)

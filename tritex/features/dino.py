@@ -16,6 +16,7 @@ import torch
 
 from . import weights_dir
 from .aggregate import disparity_image, render_views, shaded_image, unproject_to_vertices
+from ..progress import stage_bar
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -62,7 +63,7 @@ def dino_features(mesh, cfg) -> np.ndarray:
     model = load_dino(weights_dir(cfg, "dino", "dino"), cfg.device)
     cams, gbs, radius = render_views(mesh, cfg)
     maps = []
-    for start in range(0, len(cams), cfg.batch_size):
+    for start in stage_bar(range(0, len(cams), cfg.batch_size), "dino view batches"):
         batch = list(zip(cams[start : start + cfg.batch_size], gbs[start : start + cfg.batch_size]))
         shade = [np.where(gb.mask, shaded_image(gb, cam), 1.0) for cam, gb in batch]
         depth = [disparity_image(gb, cam, radius) for cam, gb in batch]

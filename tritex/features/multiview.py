@@ -19,6 +19,7 @@ from scipy import ndimage
 
 from .aggregate import camera_normals, disparity_image, render_views, shaded_image, unproject_to_vertices
 from .geometric import standardize, vertex_areas
+from ..progress import stage_bar
 
 
 def _derivatives(image: np.ndarray, s: float):
@@ -69,7 +70,7 @@ def multiview_features(mesh, cfg) -> np.ndarray:
     """(V, 8 * len(cfg.filter_sigmas)) float32 standardised multi-view filter features."""
     cams, gbs, radius = render_views(mesh, cfg)
     sigmas = [s * cfg.view_size / 224 for s in cfg.filter_sigmas]
-    maps = [view_descriptors(gb, cam, radius, sigmas) for gb, cam in zip(gbs, cams)]
+    maps = [view_descriptors(gb, cam, radius, sigmas) for gb, cam in stage_bar(zip(gbs, cams), "multiview views", total=len(cams))]
     feats = unproject_to_vertices(maps, gbs, mesh)
     areas = vertex_areas(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64))
     return standardize(feats, areas).astype(np.float32)

@@ -191,23 +191,47 @@ def transfer_outputs():
 
 
 def gallery_sections():
-    """The static gallery: per category, each source with its loss curve, views and every transfer."""
+    """The gallery: each scene before and after, and per category one row per target with the source
+    and every method's result in 3D viewers, its scores, and the static pictures behind toggles."""
+    method = CFG["transfer"]["method"]
+    methods = [method] + [m for m in CFG["transfer"].get("compare", []) if m != method]
     sections = []
     if SCENE_RULES:
-        sections.append(
-            {"title": "Scenes", "images": [{"path": f"results/report/scenes/{n}.png", "caption": n} for n in sorted(SCENE_RULES)]}
-        )
+        rows = [
+            {
+                "label": n,
+                "models": [{"path": CFG["scenes"][n]["file"], "caption": f"{n}: before"}, {"path": f"results/scenes/{n}.glb", "caption": f"{n}: after"}],
+                "pictures": [{"path": f"results/report/scenes/{n}.png", "caption": f"{n}: after", "toggle": "static"}],
+            }
+            for n in sorted(SCENE_RULES)
+        ]
+        sections.append({"title": "Scenes", "rows": rows})
     for cat, spec in CATEGORIES.items():
-        images = []
+        rows, images = [], []
         for s in sorted(spec["sources"]):
-            images.append({"path": f"results/report/sheets/{s}.png", "caption": f"source {s}"})
             images.append({"path": f"results/models/{cat}/{s}_loss.png", "caption": f"{s}: training loss"})
             images.append({"path": f"results/models/{cat}/{s}_views.png", "caption": f"{s}: ground truth | prediction"})
-            for t in sorted(spec.get("targets") or {}):
-                images.append({"path": f"results/report/sheets/{cat}/{s}/{t}.png", "caption": f"{s} -> {t}"})
-        for a in sorted(spec["sources"]) + sorted(spec.get("targets") or {}):
-            images.append({"path": f"results/report/features/{a}.png", "caption": f"{a}: feature PCA"})
-        sections.append({"title": f"Category {cat}", "images": images})
+            source = [{"path": f"results/normalized/{s}.glb", "caption": f"source {s}"}]
+            source_pictures = [
+                {"path": f"results/report/sheets/{s}.png", "caption": f"source {s}", "toggle": "static"},
+                {"path": f"results/report/features/{s}.png", "caption": f"{s}: feature PCA", "toggle": "pca"},
+            ]
+            targets = sorted(spec.get("targets") or {})
+            if not targets:
+                rows.append({"label": f"source {s}", "models": source, "pictures": source_pictures})
+            for t in targets:
+                results = [
+                    {"path": f"results/transfer/{cat}/{s}/{t}.glb" if m == method else f"results/compare/{m}/{cat}/{s}/{t}.glb", "caption": f"{t} ({m})", "method": m}
+                    for m in methods
+                ]
+                pictures = source_pictures + [
+                    {"path": f"results/report/sheets/{cat}/{s}/{t}.png", "caption": f"{s} -> {t} ({method})", "toggle": "static"},
+                    {"path": f"results/report/features/{t}.png", "caption": f"{t}: feature PCA", "toggle": "pca"},
+                ]
+                if "fmap" in methods:
+                    pictures.append({"path": f"results/report/maps/{cat}/{s}/{t}.png", "caption": f"{s} -> {t}: correspondence", "toggle": "map"})
+                rows.append({"label": f"{s} -> {t}", "pair": [cat, s, t], "models": source + results, "pictures": pictures})
+        sections.append({"title": f"Category {cat}", "rows": rows, "images": images})
     return sections
 
 
@@ -216,7 +240,9 @@ GALLERY_LAYOUT = shlex.quote(json.dumps(GALLERY, sort_keys=True))
 
 
 def gallery_inputs(wildcards):
-    return [img["path"] for section in GALLERY for img in section.get("images", [])]
+    items = [im for section in GALLERY for im in section.get("images", [])]
+    items += [x for section in GALLERY for row in section.get("rows", []) for x in row.get("models", []) + row.get("pictures", [])]
+    return sorted({x["path"] for x in items})
 
 
 def scene_outputs():

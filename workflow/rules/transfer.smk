@@ -75,10 +75,13 @@ use rule asset_sheet as transfer_sheet with:
 rule gallery:
     input:
         gallery_inputs,
+        eval_outputs(),
     output:
-        "results/report/index.html",
+        index="results/report/index.html",
+        page=report("results/report/gallery.html", caption="../report/gallery.rst", category="Gallery"),
     params:
         layout=GALLERY_LAYOUT,
+        scores="--scores results/eval/metrics.csv" if TRANSFERS else "",
         version=TRITEX_VERSION,
     log:
         "results/logs/gallery.log",
@@ -91,4 +94,4 @@ rule gallery:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex gallery results/report --layout {params.layout} > {log:q} 2>&1"
+        "tritex gallery results/report --layout {params.layout} {params.scores} --standalone {output.page:q} > {log:q} 2>&1"

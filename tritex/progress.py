@@ -1,0 +1,94 @@
+"""One progress line for `tritex run`: Snakemake's log folded into jobs done of the total and the stages running.
+
+Snakemake prints a screenful per job; a person running one command wants to see how far it got.
+The full log goes to a file, the terminal gets one line (rewritten in place on a terminal, a new
+line per change otherwise), and a failure prints the end of the log, where Snakemake names the
+rule that failed and its log file.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from collections import Counter, deque
+from pathlib import Path
+
+JOB_START = re.compile(r"^(?:local)?(?:rule|checkpoint) (\w+):$")
+JOB_ID = re.compile(r"^\s+jobid: (\d+)$")
+JOB_DONE = re.compile(r"^Finished jobid: (\d+)")
+STEPS = re.compile(r"^(\d+) of (\d+) steps \(\d+%\) done")
+PLANNED = re.compile(r"^total\s+(\d+)$")
+PASS_THROUGH = re.compile(r"^(warning:|Nothing to be done)")  # lines a person must see as they are
+FAILURE_TAIL = 40
+
+
+class Progress:
+    """Reads Snakemake's log line by line and keeps the jobs done, the total and the running stages."""
+
+    def __init__(self):
+        self.done = 0
+        self.total = 0
+        self.running: dict[str, str] = {}  # jobid -> rule
+        self._rule = None
+
+    def feed(self, line: str) -> bool:
+        """Take one log line; True when the progress line changed."""
+        line = line.rstrip("\n")
+        before = self.line()
+        if m := JOB_START.match(line):
+            self._rule = m.group(1)
+        elif (m := JOB_ID.match(line)) and self._rule:
+            self.running[m.group(1)] = self._rule
+            self._rule = None
+        elif m := JOB_DONE.match(line):
+            self.running.pop(m.group(1), None)
+        elif m := STEPS.match(line):
+            self.done, self.total = int(m.group(1)), int(m.group(2))
+        elif (m := PLANNED.match(line)) and not self.done:
+            self.total = int(m.group(1))
+        return self.line() != before
+
+    def line(self) -> str:
+        stages = Counter(self.running.values())
+        running = ", ".join(f"{rule} x{n}" if n > 1 else rule for rule, n in sorted(stages.items()))
+        head = f"[{self.done}/{self.total} jobs done]"
+        if running:
+            return f"{head} running: {running}"
+        return head if self.total and self.done == self.total else f"{head} waiting"
+
+
+def follow(cmd: list[str], log_path, env=None, out=None) -> subprocess.CompletedProcess:
+    """Run `cmd` (a Snakemake command line) with its output in `log_path` and one progress line on
+    `out` (stderr), like `subprocess.run`. On failure the last lines of the log are printed too."""
+    out = out or sys.stderr
+    log_path = Path(log_path)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    progress = Progress()
+    tty = out.isatty()
+    tail: deque[str] = deque(maxlen=FAILURE_TAIL)
+    with open(log_path, "w") as log, subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+    ) as proc:
+        for line in proc.stdout:
+            log.write(line)
+            tail.append(line)
+            if PASS_THROUGH.match(line):
+                out.write(("\r\033[K" if tty else "") + line)
+            if progress.feed(line):
+                out.write(("\r\033[K" if tty else "") + progress.line() + ("" if tty else "\n"))
+            out.flush()
+    if tty:
+        out.write("\n")
+    if proc.returncode != 0:
+        out.write("".join(tail))
+    out.write(f"full log: {log_path}\n")
+    return subprocess.CompletedProcess(cmd, proc.returncode)
+
+
+def stage_bar(iterable, desc: str, total: int | None = None):
+    """tqdm over a long stage's steps, written to stderr (the rule's log) at most every 5 s, so a
+    log of a stage still running says how far it got."""
+    from tqdm import tqdm
+
+    return tqdm(iterable, desc=desc, total=total, file=sys.stderr, mininterval=5.0, ncols=100)
