@@ -17,6 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from selenium import webdriver
+from selenium.webdriver import ActionChains
+from selenium.webdriver.chrome.service import Service
 
 from conftest import REPO, run_snakemake
 from test_workflow import TINY, tiny_project
@@ -46,24 +49,28 @@ def run_dir(tmp_path_factory):
 # the gallery in a real browser
 
 
-@pytest.fixture(scope="module")
-def browser():
-    webdriver = pytest.importorskip("selenium.webdriver")
-    from selenium.webdriver.chrome.service import Service
-
+def chromium(*extra_flags):
+    """Headless Chromium driven by chromedriver, with a fresh profile; yields the driver."""
     for tool in (CHROMIUM, CHROMEDRIVER):
         if not Path(tool).is_file():
             pytest.fail(f"{tool} missing: scripts/setup.sh installs Debian's chromium and chromium-driver")
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
     profile = tempfile.mkdtemp(prefix="tritex-chromium-")
-    for flag in (*CHROMIUM_FLAGS, f"--user-data-dir={profile}"):
+    for flag in (*CHROMIUM_FLAGS, *extra_flags, f"--user-data-dir={profile}"):
         opts.add_argument(flag)
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
-    yield driver
-    driver.quit()
-    shutil.rmtree(profile, ignore_errors=True)
+    try:
+        yield driver
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    yield from chromium()
 
 
 def _states(driver) -> list[str]:
@@ -108,7 +115,8 @@ def test_gallery_in_chromium(run_dir, browser):
     browser.execute_script("window.scrollTo(0, document.body.scrollHeight)")
     time.sleep(1)
     top = viewers[0]
-    assert top.get_attribute("data-state") == "idle" and top.get_dom_attribute("src") is None
+    assert top.get_attribute("data-state") == "idle"
+    assert browser.execute_script("return arguments[0].src === null && !arguments[0].loaded", top)
 
     # Scores of the pair from metrics.csv sit beside its viewers.
     row = browser.find_elements("css selector", ".row")[1]
@@ -123,8 +131,6 @@ def test_gallery_in_chromium(run_dir, browser):
     assert _wait_loaded(browser, first) == _wait_loaded(browser, second) == "loaded"
     orbit = "return arguments[0].getCameraOrbit().theta"
     before = browser.execute_script(orbit, second)
-    from selenium.webdriver import ActionChains
-
     ActionChains(browser).move_to_element(first).click_and_hold().move_by_offset(120, 0).release().perform()
     time.sleep(1)
     after = browser.execute_script(orbit, second)
@@ -146,14 +152,26 @@ def test_gallery_in_chromium(run_dir, browser):
     errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
     assert not errors, errors
 
-    browser.execute_script("window.scrollTo(0, 0)")
-    for viewer in viewers[:2]:
-        _wait_loaded(browser, viewer)
+    browser.set_window_size(1400, 1250)  # the category's two rows in one picture
+    browser.execute_script("arguments[0].scrollIntoView({block: 'start'})", fish_section)
+    time.sleep(1)
+    for viewer in fish_section.find_elements("css selector", "model-viewer"):
+        assert _wait_loaded(browser, viewer) == "loaded"
     time.sleep(1)
     out = os.environ.get("TRITEX_GALLERY_SCREENSHOT")  # e.g. docs/gallery.png, for the README
     if out:
         browser.save_screenshot(str(REPO / out))
     print(f"browser check: {time.time() - t0:.1f} s")
+
+
+def test_gallery_without_webgl_shows_the_static_pictures(run_dir):
+    for driver in chromium("--disable-webgl"):
+        driver.get((run_dir / "results" / "report" / "index.html").as_uri())
+        time.sleep(1)
+        assert "static-only" in driver.find_element("css selector", "body").get_attribute("class")
+        static = driver.find_elements("css selector", ".pic-static")
+        assert static and all(p.is_displayed() for p in static)
+        assert not any(p.is_displayed() for p in driver.find_elements("css selector", ".pic-pca"))
 
 
 def test_standalone_gallery_for_snakemake_report(run_dir, browser):
@@ -169,6 +187,38 @@ def test_standalone_gallery_for_snakemake_report(run_dir, browser):
 
     run_snakemake(run_dir, "--report", str(run_dir / "report.html"), "--configfile", str(run_dir / "config.yaml"))
     assert "gallery.html" in (run_dir / "report.html").read_text()
+
+
+def test_hundred_targets_load_only_what_is_in_view(run_dir, browser, tmp_path):
+    """A category of 100 targets: viewers get their model only near the screen and let it go
+    after, so the models held stay a screenful however long the page."""
+    from tritex.report import build_gallery
+
+    result = next((run_dir / "results" / "transfer").rglob("*.glb"))
+    source = run_dir / "results" / "normalized" / "clownfish.glb"
+    rows = []
+    for k in range(100):
+        copy = tmp_path / "targets" / f"t{k:03d}.glb"  # distinct files: no payload is shared
+        copy.parent.mkdir(exist_ok=True)
+        shutil.copy(result, copy)
+        rows.append({"label": f"clownfish -> t{k:03d}", "models": [{"path": source}, {"path": copy}]})
+    index = build_gallery(tmp_path / "report", [{"title": "Category many", "rows": rows}])
+    browser.get(index.as_uri())
+    held = "return Array.from(document.querySelectorAll('model-viewer')).filter(v => v.src || v.loaded).length"
+    time.sleep(2)
+    at_top = browser.execute_script(held)
+    assert 2 <= at_top <= 12
+    most = at_top
+    for y in range(0, browser.execute_script("return document.body.scrollHeight"), 600):
+        browser.execute_script("window.scrollTo(0, arguments[0])", y)
+        time.sleep(0.1)
+        most = max(most, browser.execute_script(held))
+    assert most <= 16
+    print(f"100 targets: {at_top} viewers hold a model at the top, at most {most} while scrolling")
+    last = browser.find_elements("css selector", "model-viewer")[-1]
+    assert _wait_loaded(browser, last) == "loaded"
+    assert browser.execute_script("return document.querySelectorAll('script[id^=payload-]').length") == 0
+    assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
 
 
 # ---------------------------------------------------------------------------------------------

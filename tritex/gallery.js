@@ -52,7 +52,7 @@
     const key = viewer.dataset.model;
     const wanting = viewersOf(key);
     if (!wanting.delete(viewer)) return;
-    viewer.removeAttribute("src");
+    viewer.src = null; // the viewer drops its model
     viewer.dataset.state = "idle";
     if (wanting.size === 0 && urls.has(key)) {
       URL.revokeObjectURL(urls.get(key));
@@ -89,8 +89,13 @@
     });
   }
 
+  function webgl() {
+    const canvas = document.createElement("canvas");
+    return !!(canvas.getContext("webgl2") || canvas.getContext("webgl"));
+  }
+
   function start() {
-    if (!window.customElements || !customElements.get("model-viewer")) {
+    if (!window.customElements || !customElements.get("model-viewer") || !webgl()) {
       document.body.classList.add("static-only");
       return;
     }

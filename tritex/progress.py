@@ -91,4 +91,4 @@ def stage_bar(iterable, desc: str, total: int | None = None):
     log of a stage still running says how far it got."""
     from tqdm import tqdm
 
-    return tqdm(iterable, desc=desc, total=total, file=sys.stderr, mininterval=5.0, ncols=100)
+    return tqdm(iterable, desc=desc, total=total, file=sys.stderr, mininterval=5.0, ncols=100, ascii=True)

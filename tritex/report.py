@@ -1,4 +1,4 @@
-"""Pictures and the static HTML gallery that show people what the pipeline did.
+"""Pictures and the HTML gallery that show people what the pipeline did.
 
 Everything here is for eyes, not for numbers: images come from `tritex.render.preview`
 (shaded pyrender over OSMesa), several views side by side, written atomically as PNG.
@@ -163,9 +163,10 @@ th { background: #f3f3f3; }
 .row h3 { font-size: 1em; margin: 0 0 .4em; }
 .viewers { display: flex; flex-wrap: wrap; gap: .6em; }
 model-viewer { width: 300px; height: 300px; background: #f7f7f7; border: 1px solid #ddd; }
-table.scores { margin: .4em 0; }
+table.scores { margin: 0; align-self: flex-start; }
 .pic { display: none; }
 body.static-only .pic-static { display: block; }
+.row .grid img { max-height: 160px; width: auto; }
 """
 
 
@@ -243,7 +244,8 @@ def _table_html(rows, css_class: str = "") -> list[str]:
     columns: list = []
     for row in rows:
         columns.extend(k for k in row if k not in columns)
-    out = [f'<table class="{css_class}">' if css_class else "<table>", "<tr>" + "".join(f"<th>{html.escape(str(c))}</th>" for c in columns) + "</tr>"]
+    out = [f'<table class="{css_class}">' if css_class else "<table>"]
+    out.append("<tr>" + "".join(f"<th>{html.escape(str(c))}</th>" for c in columns) + "</tr>")
     for row in rows:
         cells = []
         for c in columns:
@@ -315,10 +317,10 @@ def _row_html(page: _Page, row: dict, metrics: list[dict]) -> list[str]:
             f'<figure><model-viewer data-model="{key}" data-payload="{payload}" alt="{caption}" camera-controls '
             f'camera-orbit="{VIEWER_ORBIT}" interaction-prompt="none"></model-viewer><figcaption>{caption}</figcaption></figure>'
         )
-    out.append("</div>")
     scores = _scores(metrics, row["pair"]) if row.get("pair") else []
     if scores:
         out.extend(_table_html(scores, css_class="scores"))
+    out.append("</div>")
     pictures = row.get("pictures") or []
     if pictures:
         out.append('<div class="grid">')

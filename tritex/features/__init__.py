@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 
 from tritex.io import Mesh
-from tritex.progress import stage_bar
 
 
 @dataclass
@@ -155,7 +154,7 @@ def extract_features(mesh: Mesh, cfg: FeatureConfig | None = None, backends: lis
     if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
         raise ValueError("cannot compute features of a mesh with no vertices or faces")
     parts = []
-    for name in stage_bar(names, "feature backends"):
+    for name in names:
         f = np.asarray(REGISTRY[name](mesh, cfg), np.float32)
         if f.ndim != 2 or f.shape[0] != len(mesh.vertices):
             raise ValueError(f"backend {name!r} returned shape {f.shape}, expected ({len(mesh.vertices)}, d)")

@@ -22,6 +22,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from ..progress import stage_bar
+
 DENSE_EIGEN_LIMIT = 500  # below this many vertices solve the eigenproblem densely
 
 
@@ -254,19 +256,25 @@ def geometric_features(mesh, cfg) -> np.ndarray:
     compact[used] = np.arange(len(used))
     verts, faces = welded[used], compact[wfaces]
 
+    steps = stage_bar(None, "geometric: laplacian, eigenpairs, curvature, thickness", total=4)
     L, M = laplacian(verts, faces)
     normals = vertex_normals(verts, faces)
     areas = vertex_areas(verts, faces)
     size = np.sqrt(max(areas.sum(), 1e-300))
     radii = [s * size for s in cfg.curvature_scales]
+    steps.update()
 
     evals, evecs = eigenpairs(L, M, cfg.eig_pairs, cfg.seed)
     hks = heat_kernel_signature(evals, evecs, cfg.hks_scales)
     wks = wave_kernel_signature(evals, evecs, cfg.wks_scales)
+    steps.update()
     curvature = diffuse(L, M, mean_curvature(L, M, verts, normals), radii)
+    steps.update()
     thick, hit = thickness(verts, faces, normals, cfg.sdf_rays, cfg.sdf_cone_deg)
     thick = fill_from_nearest(thick[:, None], verts, hit)[:, 0]
     thick = diffuse(L, M, thick, radii[:1])[0]
+    steps.update()
+    steps.close()
 
     lo, hi = verts.min(axis=0), verts.max(axis=0)
     position = (verts - (lo + hi) / 2) / max(float((hi - lo).max()), 1e-12)
