@@ -4,6 +4,7 @@ person double-clicks it), and every GLB a run writes imported into Blender and r
 Both use one tiny workflow run (the helpers of test_workflow.py) made once for this module.
 """
 
+import base64
 import io
 import json
 import os
@@ -32,7 +33,7 @@ BLENDER = shutil.which("blender")
 CHROMIUM_FLAGS = (
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
     "--disable-component-update", "--disable-sync", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--window-size=1400,900",
+    "--window-size=1400,700",
 )
 LOAD_TIMEOUT_S = 90
 
@@ -186,7 +187,9 @@ def test_standalone_gallery_for_snakemake_report(run_dir, browser):
     assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
 
     run_snakemake(run_dir, "--report", str(run_dir / "report.html"), "--configfile", str(run_dir / "config.yaml"))
-    assert "gallery.html" in (run_dir / "report.html").read_text()
+    # The report embeds the page itself (as a base64 data URI), not just its name.
+    head = base64.b64encode(page.read_bytes()[:3000]).decode()
+    assert head in (run_dir / "report.html").read_text()
 
 
 def test_hundred_targets_load_only_what_is_in_view(run_dir, browser, tmp_path):
