@@ -279,7 +279,7 @@ def _sheet(p):
 @command("gallery", "HTML gallery (index.html): 3D viewers of every result and the report pictures; opens from disk")
 def _gallery(p):
     p.add_argument("out_dir")
-    p.add_argument("--layout", required=True, help="JSON list of sections: {title, text, images: [{path, caption}]}")
+    p.add_argument("--layout", required=True, help="JSON list of sections: {title, text, rows: [{label, pair, models, pictures}], images: [{path, caption}]}")
     p.add_argument("--metrics", help="metrics CSV to show as a table")
     p.add_argument("--summary", help="summary CSV (category averages) to show as a table")
     p.add_argument("--scores", help="metrics CSV whose rows are shown beside each pair's viewers")

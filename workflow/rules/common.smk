@@ -236,7 +236,7 @@ def gallery_sections():
 
 
 GALLERY = gallery_sections()
-GALLERY_LAYOUT = shlex.quote(json.dumps(GALLERY, sort_keys=True))
+GALLERY_LAYOUT = shlex.quote(json.dumps(GALLERY, sort_keys=True, separators=(",", ":")))  # one shell argument: at most 128 KB
 
 
 def gallery_inputs(wildcards):
