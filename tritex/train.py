@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import re
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -317,16 +318,45 @@ def save_checkpoint(path, payload: dict) -> None:
     write_bytes_atomic(path, buffer.getvalue())
 
 
+# What a checkpoint may hold besides tensors and plain values: numpy arrays of numbers or text
+# (PCA, nearest-neighbour reference, RNG state). No object arrays, no other classes or functions.
+CHECKPOINT_GLOBALS = [
+    np.ndarray,
+    np.dtype,
+    np.zeros(0).__reduce__()[0],  # numpy's array-rebuilding function, wherever this numpy keeps it
+    *{type(np.dtype(code)) for code in "?bhilqpBHILQPefdgFDGSU"},
+]
+REGENERATE = "regenerate it with `tritex train` (in a workflow: delete it and rerun snakemake)"
+
+
+def read_checkpoint(path, map_location="cpu") -> dict:
+    """torch.load that runs no code from the file: only tensors, plain values and numeric numpy arrays.
+
+    A pickle that names anything else (a function to call on load, a class) is refused
+    before any of it runs, with a MeshError that names the file and what it asked for.
+    """
+    import pickle
+
+    try:
+        with torch.serialization.safe_globals(CHECKPOINT_GLOBALS):
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        wanted = re.search(r"GLOBAL (\S+)|got <class '([^']+)'>", str(exc))
+        if wanted is None:
+            raise MeshError(path, f"cannot read model checkpoint (not a torch file); {REGENERATE}") from None
+        what = next(g for g in wanted.groups() if g)
+        raise MeshError(path, f"refused to load model checkpoint: it asks to run or build {what}; {REGENERATE}") from None
+    except Exception as exc:
+        raise MeshError(path, f"cannot read model checkpoint ({type(exc).__name__}); {REGENERATE}") from None
+
+
 def load_checkpoint(path, map_location="cpu") -> dict:
     path = Path(path)
     if not path.is_file():
         raise MeshError(path, "model checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:
-        raise MeshError(path, f"cannot read model checkpoint ({type(exc).__name__})") from None
+    ckpt = read_checkpoint(path, map_location)
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise MeshError(path, f"not a tritex model checkpoint (expected format {CHECKPOINT_FORMAT})")
+        raise MeshError(path, f"not a tritex model checkpoint (expected format {CHECKPOINT_FORMAT}); {REGENERATE}")
     return ckpt
 
 
@@ -379,14 +409,15 @@ def train(
     nn = nn_reference(mesh, variants[0])  # the same at every checkpoint: computed once
     if partial.exists():
         try:
-            state = torch.load(partial, map_location=device, weights_only=False)
+            state = read_checkpoint(partial, map_location=device)
             if state.get("settings_hash") == settings:
                 trainer.load_state(state)
                 print(f"resuming from {partial} at step {trainer.step_index}", file=log)
             else:
                 print(f"ignoring {partial}: it was made with other settings", file=log)
-        except Exception as exc:  # a checkpoint from an older or broken run is not fatal
-            print(f"ignoring unreadable {partial} ({type(exc).__name__})", file=log)
+        except Exception as exc:  # a checkpoint from an older, broken or hostile run is not fatal
+            reason = exc.problem if isinstance(exc, MeshError) else type(exc).__name__
+            print(f"ignoring unreadable {partial} ({reason})", file=log)
 
     def payload(final: bool) -> dict:
         return {
