@@ -89,3 +89,239 @@ def test_foreign_checkpoint_says_how_to_regenerate(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a zip or a pickle")
     with pytest.raises(MeshError, match=r"cannot read model checkpoint.*regenerate"):
         load_checkpoint(tmp_path / "junk.pt")
+
+
+# ---------------------------------------------------------------------------------------------
+# names: one pattern for every name that becomes part of a path
+
+HOSTILE_NAMES = ["..", ".", "../x", "../../../x", "a/b", "/etc/passwd", "a\\b", ".hidden", "-rf", "~", "", "a b",
+                 "x\x00y", "caf\u00e9", "a" * 129, "$(touch pwned)", "a;b"]
+
+
+def config_with_name(key: str, name: str) -> dict:
+    """A config whose `key` (categories, sources, targets, assets, scenes, ground_truth) uses `name`."""
+    cat, src, tgt = "c", "s", "t"
+    config = {"categories": {cat: {"sources": {src: "s.glb"}, "targets": {tgt: "t.glb"}}}}
+    if key == "categories":
+        config["categories"] = {name: config["categories"][cat]}
+    elif key in ("sources", "targets"):
+        config["categories"][cat][key] = {name: "x.glb"}
+    elif key == "assets":
+        config["assets"] = {name: {"rotate_x": 1}}
+    elif key == "scenes":
+        config["scenes"] = {name: {"file": "scene.glb", "assign": {"*": f"{cat}/{src}"}}}
+    elif key == "ground_truth":
+        config["evaluation"] = {"ground_truth": {name: "gt.glb"}}
+    return config
+
+
+NAME_KEYS = ["categories", "sources", "targets", "assets", "scenes", "ground_truth"]
+
+
+def test_every_name_key_uses_the_one_schema_pattern():
+    import yaml
+
+    from tritex.config import NAME, SCHEMA_PATH
+
+    schema = yaml.safe_load(SCHEMA_PATH.read_text())
+    assert schema["$defs"]["name"]["pattern"] == f"^{NAME}$"
+    ref = {"$ref": "#/$defs/name"}
+    props = schema["properties"]
+    assert props["categories"]["propertyNames"] == ref and schema["$defs"]["asset_map"]["propertyNames"] == ref
+    assert props["assets"]["propertyNames"] == ref and props["scenes"]["propertyNames"] == ref
+    assert props["evaluation"]["properties"]["ground_truth"]["propertyNames"] == ref
+
+
+@pytest.mark.parametrize("key", NAME_KEYS)
+@pytest.mark.parametrize("name", HOSTILE_NAMES)
+def test_hostile_names_are_refused_in_every_name_key(key, name):
+    from tritex.config import ConfigError, validate
+
+    validate(config_with_name(key, "fine_name.v2-1"))  # control: the same place takes a plain name
+    with pytest.raises(ConfigError, match=r"name .* is not allowed \(names are letters"):
+        validate(config_with_name(key, name))
+
+
+def stays_in(folder: str, name: str) -> bool:
+    """`folder/<name>.glb` and `folder/<name>/x` are files directly in or one level below `folder`."""
+    base = Path("/work/results") / folder
+    direct = Path(os.path.normpath(base / f"{name}.glb"))
+    nested = Path(os.path.normpath(base / name / "x"))
+    return direct.parent == base and nested.parent.parent == base
+
+
+def test_no_accepted_name_leads_outside_its_folder():
+    """Seeded fuzz over path-ish characters: what the schema accepts never climbs, nests or goes absolute."""
+    import random
+    import re
+
+    import jsonschema
+    import yaml
+
+    from tritex.config import NAME, SCHEMA_PATH
+
+    validator = jsonschema.Draft202012Validator(yaml.safe_load(SCHEMA_PATH.read_text()))  # what validate() runs
+    rng = random.Random(12)
+    alphabet = "./\\~-_ aZ09:\x00*?$"
+    accepted = refused = 0
+    for _ in range(1500):
+        name = "".join(rng.choice(alphabet) for _ in range(rng.randint(1, 6)))
+        if not validator.is_valid(config_with_name("scenes", name)):
+            refused += 1
+            continue
+        accepted += 1
+        assert re.fullmatch(NAME, name) and stays_in("scenes", name), repr(name)
+    assert accepted > 50 and refused > 500
+
+
+def write_scene_with_node_names(path: Path, names: list[str]) -> Path:
+    import numpy as np
+    import trimesh
+
+    scene = trimesh.Scene()
+    for i, name in enumerate(names):
+        box = trimesh.creation.box()
+        box.apply_translation([3.0 * i, 0, 0])
+        box.visual.vertex_colors = np.tile([200, 40, 40, 255], (len(box.vertices), 1))
+        scene.add_geometry(box, geom_name=name, node_name=name)
+    path.write_bytes(scene.export(file_type="glb"))
+    return path
+
+
+SCENE_NODE_NAMES = ["../../escape", "a/b/../../c", "..", "/etc/passwd", "-", "con", "\u00e9t\u00e9/x"]
+
+
+def test_part_ids_from_scene_node_names_match_the_name_pattern(tmp_path):
+    import re
+
+    from tritex.config import NAME
+    from tritex.scene import plan_scene
+
+    scene = write_scene_with_node_names(tmp_path / "scene.glb", SCENE_NODE_NAMES)
+    plan = plan_scene(scene, [("*", "c", "s")])
+    ids = [p["part"] for p in plan["parts"]]
+    assert len(ids) == len(SCENE_NODE_NAMES) and len({i.lower() for i in ids}) == len(ids)
+    for pid in ids:
+        assert re.fullmatch(NAME, pid) and stays_in("scenes/s/parts", pid), pid
+
+
+# ---------------------------------------------------------------------------------------------
+# resource caps, checked from the header before trimesh parses anything
+
+
+def tiny_png(side: int) -> bytes:
+    import PIL.Image
+
+    buf = io.BytesIO()
+    PIL.Image.new("1", (side, side), 1).save(buf, "PNG")  # flat 1-bit: KBs on disk, side^2 pixels decoded
+    return buf.getvalue()
+
+
+def glb_file(path: Path, header: dict, binary: bytes) -> Path:
+    import struct
+
+    js = json.dumps(header).encode()
+    js += b" " * (-len(js) % 4)
+    binary += b"\0" * (-len(binary) % 4)
+    body = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(binary), 0x004E4942) + binary
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    return path
+
+
+def hostile_glb(path: Path, instances: int = 1, images: int = 0, image_uri: str | None = None, cycle=False) -> Path:
+    """One textured triangle pair shown by `instances` nodes, its materials naming `images` images (all one file)."""
+    import numpy as np
+
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float32)
+    uv = np.array([[0, 0], [1, 0], [0, 1], [1, 1]], np.float32)
+    idx = np.array([0, 1, 2, 1, 3, 2], np.uint32)
+    binary = pos.tobytes() + uv.tobytes() + idx.tobytes()
+    header = {
+        "asset": {"version": "2.0"}, "scene": 0, "buffers": [{"byteLength": len(binary)}],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48}, {"buffer": 0, "byteOffset": 48, "byteLength": 32},
+                        {"buffer": 0, "byteOffset": 80, "byteLength": 24}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "type": "VEC3", "count": 4, "min": [0, 0, 0], "max": [1, 1, 0]},
+                      {"bufferView": 1, "componentType": 5126, "type": "VEC2", "count": 4},
+                      {"bufferView": 2, "componentType": 5125, "type": "SCALAR", "count": 6}],
+    }
+    prims = [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": k} for k in range(max(images, 1))]
+    header["meshes"] = [{"name": "m", "primitives": prims}]
+    header["materials"] = [{"pbrMetallicRoughness": {"baseColorTexture": {"index": k}}} for k in range(max(images, 1))]
+    header["textures"] = [{"source": k} for k in range(images)]
+    header["images"] = [{"uri": image_uri} for _ in range(images)]
+    if not images:
+        header["materials"] = [{"pbrMetallicRoughness": {"baseColorFactor": [1, 0, 0, 1]}}]
+    header["nodes"] = [{"name": f"n{i}", "mesh": 0, "translation": [2.0 * i, 0, 0]} for i in range(instances)]
+    header["scenes"] = [{"nodes": list(range(instances))}]
+    if cycle:
+        header["nodes"] += [{"name": "loop_a", "children": [instances + 1]}, {"name": "loop_b", "children": [instances]}]
+        header["scenes"][0]["nodes"].append(instances)
+    return glb_file(path, header, binary)
+
+
+@pytest.fixture
+def no_parsing(monkeypatch):
+    """Fail the test if trimesh is asked to parse the file: a cap must refuse from the header."""
+    import trimesh
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("trimesh.load was called")
+
+    monkeypatch.setattr(trimesh, "load", refuse)
+
+
+def test_many_images_of_one_big_png_are_refused_from_headers(tmp_path, no_parsing):
+    from tritex.io import Limits, load_mesh
+
+    (tmp_path / "big.png").write_bytes(tiny_png(4096))
+    src = hostile_glb(tmp_path / "eight.glb", images=8, image_uri="big.png")
+    assert src.stat().st_size < 10_000
+    with pytest.raises(MeshError, match=r"base colour textures decode to 134,217,728 pixels, over the cap of 67,108,864 \(limits.max_texture_pixels\)"):
+        load_mesh(src)
+    with pytest.raises(MeshError, match="max_texture_pixels"):
+        load_mesh(src, Limits(on_exceed="simplify"))  # downsampling would not help: refused whatever on_exceed says
+
+
+def test_pixel_cap_counts_what_is_kept_and_passes_within_it(tmp_path):
+    from tritex.io import Limits, load_mesh
+
+    (tmp_path / "small.png").write_bytes(tiny_png(64))
+    src = hostile_glb(tmp_path / "two.glb", images=2, image_uri="small.png")
+    mesh = load_mesh(src, Limits(max_texture_pixels=2 * 64 * 64))
+    assert sum(m.image is not None for m in mesh.materials) == 2
+    with pytest.raises(MeshError, match="8,192 pixels, over the cap of 8,191"):
+        load_mesh(src, Limits(max_texture_pixels=2 * 64 * 64 - 1))
+
+
+def test_image_count_cap(tmp_path, no_parsing):
+    from tritex.io import Limits, load_mesh
+
+    (tmp_path / "small.png").write_bytes(tiny_png(4))
+    src = hostile_glb(tmp_path / "many.glb", images=12, image_uri="small.png")
+    with pytest.raises(MeshError, match=r"has 12 images, over the cap of 10 \(limits.max_images\)"):
+        load_mesh(src, Limits(max_images=10))
+
+
+def test_instanced_faces_are_counted_from_the_header(tmp_path, no_parsing):
+    from tritex.io import Limits, load_mesh
+
+    src = hostile_glb(tmp_path / "herd.glb", instances=600)  # 2 faces each: 1,200 after expansion
+    with pytest.raises(MeshError, match=r"has 1,200 faces once its instances are expanded, over the cap of 1,000 \(limits.max_faces\)"):
+        load_mesh(src, Limits(max_faces=1000))
+    with pytest.raises(MeshError, match=r"over the cap of 1,100 \(limits.max_instanced_faces\)"):
+        load_mesh(src, Limits(max_faces=1000, on_exceed="simplify", max_instanced_faces=1100))
+
+
+def test_instanced_faces_within_the_cap_load_every_instance(tmp_path):
+    from tritex.io import Limits, load_mesh
+
+    mesh = load_mesh(hostile_glb(tmp_path / "herd.glb", instances=40), Limits(max_faces=80))
+    assert len(mesh.faces) == 80
+
+
+def test_scene_graph_cycle_is_one_line_naming_the_file(tmp_path, capsys):
+    src = hostile_glb(tmp_path / "loop.glb", cycle=True)
+    code, err = run_cli(capsys, "normalize", src, tmp_path / "out.glb", "--transform", tmp_path / "out.json")
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert str(src) in err and "the scene graph has a cycle: node 1 'loop_a' is its own ancestor" in err
+    assert "Iteration limit" not in err

@@ -40,6 +40,9 @@ def _normalize(p):
     p.add_argument("--max-faces", type=int, default=1_000_000, help="face cap (limits.max_faces)")
     p.add_argument("--max-texture-size", type=int, default=8192, help="texture side cap in pixels (limits.max_texture_size)")
     p.add_argument("--max-file-mb", type=float, default=512.0, help="file size cap (limits.max_file_mb)")
+    p.add_argument("--max-texture-pixels", type=int, default=8192 * 8192, help="decoded base colour pixels, all textures together (limits.max_texture_pixels)")
+    p.add_argument("--max-images", type=int, default=256, help="images in one glTF file (limits.max_images)")
+    p.add_argument("--max-instanced-faces", type=int, default=4_000_000, help="faces once instances are expanded (limits.max_instanced_faces)")
     p.add_argument("--on-exceed", choices=["refuse", "simplify"], default="refuse",
                    help="over a cap: refuse the asset, or decimate geometry / downsample textures with a warning")
 
@@ -47,7 +50,8 @@ def _normalize(p):
         from .io import Limits, display_path
         from .mesh import normalize_file
 
-        limits = Limits(a.max_faces, a.max_texture_size, a.max_file_mb, a.on_exceed)
+        limits = Limits(a.max_faces, a.max_texture_size, a.max_file_mb, a.on_exceed, a.max_texture_pixels, a.max_images,
+                        a.max_instanced_faces)
         r = normalize_file(a.mesh, a.out, a.transform, a.rotate, a.require_appearance, limits=limits)
         print(f"normalized {display_path(a.mesh)}: {len(r.mesh.vertices)} vertices, {len(r.mesh.faces)} faces -> {display_path(a.out)}")
 

@@ -42,7 +42,8 @@ CPU_PRESET: dict[str, dict] = {
     "bake": {"size": 512, "mode": "texture", "gutter": 4, "uv_mode": "auto"},
     "transfer": {"method": "network", "palette": "source"},
     "evaluation": {"size": 256, "inception_weights": "", "clip_weights": "", "ground_truth": {}},
-    "limits": {"max_faces": 1000000, "max_texture_size": 8192, "max_file_mb": 512, "on_exceed": "refuse"},
+    "limits": {"max_faces": 1000000, "max_texture_size": 8192, "max_file_mb": 512, "on_exceed": "refuse",
+               "max_texture_pixels": 67108864, "max_images": 256, "max_instanced_faces": 4000000},
 }
 
 # The paper's sizes (one GPU): only what differs from the cpu preset.
@@ -66,6 +67,12 @@ PAPER_CHANGES: dict[str, dict] = {
 
 
 SECTIONS = ("simplify", "augment", "features", "triplane", "model", "train", "bake", "transfer", "evaluation", "limits")
+
+
+# The schema's `$defs/name` pattern: every name that becomes part of a path (categories, assets,
+# scenes, scene parts). No '/' and never '.' or '..', so no name can lead outside results/.
+NAME = r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}"
+NAME_RULE = "letters, digits, '_', '.' and '-', starting with a letter, digit or '_', at most 128 characters"
 
 
 class ConfigError(ValueError):
@@ -95,6 +102,8 @@ def validate(config: dict, config_name: str = "config.yaml", schema_path: Path =
         raise ConfigError(
             f"{config_name}: unknown key {', '.join(repr(e) for e in extra)}{where} (known keys: {', '.join(known)})"
         )
+    if "propertyNames" in err.schema_path:
+        raise ConfigError(f"{config_name}: key '{key}': name {err.instance!r} is not allowed (names are {NAME_RULE})")
     raise ConfigError(f"{config_name}: key '{key}': {err.message}")
 
 

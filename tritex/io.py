@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .gltf_header import HeaderError, base_colour_images, dangling_textures, image_sizes, instanced_faces
+
 SUPPORTED_SUFFIXES = (".glb", ".gltf", ".obj", ".ply", ".off")
 
 
@@ -205,11 +207,16 @@ class Limits:
     max_texture_size: int = 8192
     max_file_mb: float = 512.0
     on_exceed: str = "refuse"  # or "simplify"
+    # Checked from the glTF header before anything is parsed, whatever `on_exceed` says: a small
+    # file can name one big image many times, or one mesh in many instances.
+    max_texture_pixels: int = 8192 * 8192  # decoded base colour pixels, all textures of the asset together
+    max_images: int = 256
+    max_instanced_faces: int = 4_000_000  # faces once every instance is expanded
 
     def __post_init__(self):
         if self.on_exceed not in ("refuse", "simplify"):
             raise ValueError(f"limits.on_exceed must be 'refuse' or 'simplify', got {self.on_exceed!r}")
-        for name in ("max_faces", "max_texture_size", "max_file_mb"):
+        for name in ("max_faces", "max_texture_size", "max_file_mb", "max_texture_pixels", "max_images", "max_instanced_faces"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
                 raise ValueError(f"limits.{name} must be a positive number, got {value!r}")
@@ -323,7 +330,7 @@ def _quiet_loaders():
         PIL.Image.MAX_IMAGE_PIXELS = bomb
 
 
-_GLB_MAGIC, _CHUNK_JSON = b"glTF", 0x4E4F534A
+_GLB_MAGIC, _CHUNK_JSON, _CHUNK_BIN = b"glTF", 0x4E4F534A, 0x004E4942
 _COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 
 
@@ -389,22 +396,88 @@ def _check_accessors(path, header: dict, limits: Limits) -> None:
             raise MeshError(path, f"cannot read mesh: glTF accessor {i} declares {count:,} elements with no data behind them")
 
 
-def _base_colour_images(header: dict) -> set:
-    """Indices of the images that the materials used by meshes take as base colour."""
+def _int(value) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def _check_buffer_views(path, header: dict, buffer_sizes: dict) -> None:
+    """Refuse buffer views that name no buffer or lie outside it; `buffer_sizes` has the bytes each holds."""
+    buffers = header.get("buffers") if isinstance(header.get("buffers"), list) else []
+    views = header.get("bufferViews") if isinstance(header.get("bufferViews"), list) else []
+    for i, view in enumerate(views):
+        if not isinstance(view, dict):
+            raise MeshError(path, f"cannot read mesh: glTF bufferView {i} is not an object")
+        buffer, offset, length = _int(view.get("buffer")), _int(view.get("byteOffset", 0)), _int(view.get("byteLength"))
+        if buffer is None or not 0 <= buffer < len(buffers):
+            raise MeshError(path, f"cannot read mesh: glTF bufferView {i} names buffer {view.get('buffer')!r}; the file has {len(buffers)}")
+        if offset is None or length is None or offset < 0 or length < 0:
+            raise MeshError(path, f"cannot read mesh: glTF bufferView {i} has an invalid byteOffset {view.get('byteOffset')!r} or byteLength {view.get('byteLength')!r}")
+        declared = buffers[buffer].get("byteLength") if isinstance(buffers[buffer], dict) else None
+        size = buffer_sizes.get(buffer, _int(declared))
+        if size is not None and offset + length > size:
+            raise MeshError(path, f"cannot read mesh: glTF bufferView {i} (bytes {offset:,}..{offset + length:,}) lies outside buffer {buffer} of {size:,} bytes")
+
+
+def _check_costs(path, header: dict, limits: Limits, image_head, merging: bool) -> None:
+    """The caps a small file could dodge until decoding: faces after instancing, image count, texture pixels.
+
+    Header only: node and accessor counts, and each base colour image's size from its own header.
+    """
     try:
-        used = {p["material"] for m in header.get("meshes", []) for p in m.get("primitives", []) if "material" in p}
-        images = set()
-        for mi in used:
-            tex = header["materials"][mi].get("pbrMetallicRoughness", {}).get("baseColorTexture")
-            if tex is None:
-                continue
-            texture = header["textures"][tex["index"]]
-            source = texture.get("source", texture.get("extensions", {}).get("EXT_texture_webp", {}).get("source"))
-            if source is not None:
-                images.add(source)
-        return images
-    except (KeyError, IndexError, TypeError, AttributeError):
-        return set()
+        faces = instanced_faces(header)
+    except HeaderError as exc:
+        raise MeshError(path, f"cannot read mesh: {exc}") from None
+    cap, key = limits.max_instanced_faces, "limits.max_instanced_faces"
+    if limits.on_exceed == "refuse" and limits.max_faces < cap:
+        cap, key = limits.max_faces, "limits.max_faces"
+    if merging and faces > cap:
+        raise MeshError(path, f"has {faces:,} faces once its instances are expanded, over the cap of {cap:,} ({key})")
+    images = header.get("images") if isinstance(header.get("images"), list) else []
+    if len(images) > limits.max_images:
+        raise MeshError(path, f"has {len(images):,} images, over the cap of {limits.max_images:,} (limits.max_images)")
+    side = limits.max_texture_size  # a bigger image is refused or downsampled to this before it is kept
+    pixels = sum(w * h * min(1.0, side / max(w, h, 1)) ** 2 for w, h in image_sizes(header, base_colour_images(header), image_head))
+    if pixels > limits.max_texture_pixels:
+        raise MeshError(path, f"its base colour textures decode to {int(pixels):,} pixels, over the cap of {limits.max_texture_pixels:,} (limits.max_texture_pixels)")
+    for problem in dangling_textures(header):
+        _warn(path, f"{problem}; the material is treated as untextured")
+
+
+_IMAGE_HEAD = 1 << 20  # enough of an image to read its size, however much metadata comes first
+
+
+def _image_opener(header: dict, resolver: "SafeResolver", glb_bin: memoryview | None):
+    """`image_head(entry)` for _check_costs: the first bytes of an image (at most _IMAGE_HEAD), or None."""
+    import base64
+
+    def head_of_file(uri, offset=0):
+        if not isinstance(uri, str):
+            return None
+        if uri.startswith("data:"):
+            try:
+                return base64.b64decode(uri.split(",", 1)[1])[offset : offset + _IMAGE_HEAD]
+            except (ValueError, IndexError):
+                return None
+        real, _ = resolver._locate(uri)
+        if real is None:
+            return None
+        with open(real, "rb") as f:
+            f.seek(offset)
+            return f.read(_IMAGE_HEAD)
+
+    def image_head(entry):
+        if "uri" in entry:
+            return head_of_file(entry["uri"])
+        views, buffers = header.get("bufferViews") or [], header.get("buffers") or []
+        index = _int(entry.get("bufferView"))
+        if index is None or not 0 <= index < len(views):
+            return None
+        offset, buffer = views[index].get("byteOffset", 0), views[index]["buffer"]
+        if isinstance(buffers[buffer], dict) and "uri" in buffers[buffer]:
+            return head_of_file(buffers[buffer]["uri"], offset)
+        return None if glb_bin is None or buffer != 0 else bytes(glb_bin[offset : offset + _IMAGE_HEAD])
+
+    return image_head
 
 
 @dataclass
@@ -414,8 +487,11 @@ class _Loaded:
     resolver: SafeResolver
 
 
-def _load_trimesh(path: Path, limits: Limits) -> _Loaded:
-    """Checks that need no parsing, then trimesh with a safe resolver and quiet logs."""
+def _load_trimesh(path: Path, limits: Limits, merging: bool = True) -> _Loaded:
+    """Checks that need no parsing, then trimesh with a safe resolver and quiet logs.
+
+    `merging`: the caller expands every instance into one mesh, so faces after instancing count.
+    """
     import trimesh
 
     if not path.exists():
@@ -436,12 +512,17 @@ def _load_trimesh(path: Path, limits: Limits) -> _Loaded:
         data = path.read_bytes()
         chunks = _split_glb(path, data)
         header, text = _parse_gltf_json(path, bytes(chunks[0][1]), limits)
+        glb_bin = chunks[1][1] if len(chunks) > 1 and chunks[1][0] == _CHUNK_BIN else None
+        _check_buffer_views(path, header, {} if glb_bin is None else {0: len(glb_bin)})
+        _check_costs(path, header, limits, _image_opener(header, resolver, glb_bin), merging)
         if text != chunks[0][1]:  # names were repaired: rebuild the container around the new JSON
             chunks[0] = (_CHUNK_JSON, text + b" " * (-len(text) % 4))
             data = _join_glb(chunks)
         source = {"file_obj": io.BytesIO(data), "file_type": "glb"}
     elif suffix == ".gltf":
         header, text = _parse_gltf_json(path, path.read_bytes(), limits)
+        _check_buffer_views(path, header, {})
+        _check_costs(path, header, limits, _image_opener(header, resolver, None), merging)
         source = {"file_obj": io.BytesIO(text), "file_type": "gltf"}
     else:
         source = {"file_obj": str(path)}
@@ -459,7 +540,7 @@ def _load_trimesh(path: Path, limits: Limits) -> _Loaded:
 def load_trimesh_scene(path, limits: Limits | None = None):
     """The file as a trimesh Scene, loaded under `limits` and the safe resolver (for scene-graph work)."""
     path = Path(os.fsdecode(path))
-    loaded = _load_trimesh(path, limits or Limits())
+    loaded = _load_trimesh(path, limits or Limits(), merging=False)
     for problem in loaded.resolver.problems:
         _warn(path, f"referenced file {problem}; not loaded")
     return loaded.scene
@@ -509,10 +590,14 @@ def _is_placeholder(mat) -> bool:
     return np.array_equal(np.asarray(image.convert("RGBA")), np.asarray(color_image()))
 
 
-def _material_from_visual(visual, path="<mesh>", limits: Limits | None = None, seen: set | None = None) -> tuple[Material, np.ndarray | None]:
+_UNDECODED = object()  # in `seen`: an image trimesh delivered that no material with UVs has decoded yet
+
+
+def _material_from_visual(visual, path="<mesh>", limits: Limits | None = None, seen: dict | None = None) -> tuple[Material, np.ndarray | None]:
     """Material and per-vertex UVs of one trimesh TextureVisuals.
 
-    `seen` collects the ids of the images trimesh delivered, so the caller can tell which ones it lost.
+    `seen` maps the ids of the images trimesh delivered to their decoded arrays, so the caller can
+    tell which ones it lost, and an image shown by many instances or materials is decoded once.
     """
     import trimesh
 
@@ -532,17 +617,20 @@ def _material_from_visual(visual, path="<mesh>", limits: Limits | None = None, s
         if image is None and diffuse is not None:
             factor = np.asarray(diffuse, np.float32).reshape(-1)[:4] / 255.0
     name = str(getattr(mat, "name", "") or "")
-    if image is not None and seen is not None:
-        seen.add(id(image))
+    seen = {} if seen is None else seen
+    if image is not None:
+        seen.setdefault(id(image), _UNDECODED)
     if image is not None and uv is not None:
-        label = f"texture of material {_printable(name)!r}" if name else "base colour texture"
-        image = _texture_array(image, path, label, limits or Limits())
+        if seen[id(image)] is _UNDECODED:
+            label = f"texture of material {_printable(name)!r}" if name else "base colour texture"
+            seen[id(image)] = _texture_array(image, path, label, limits or Limits())
+        image = seen[id(image)]
     else:
         image = None
     return Material(image=image, factor=factor, name=name), uv
 
 
-def _piece_from_trimesh(geom, path="<mesh>", limits: Limits | None = None, seen: set | None = None) -> tuple[Mesh, str]:
+def _piece_from_trimesh(geom, path="<mesh>", limits: Limits | None = None, seen: dict | None = None) -> tuple[Mesh, str]:
     """Convert one trimesh.Trimesh into a Mesh and the name of its appearance kind."""
     visual = geom.visual
     kind = getattr(visual, "kind", None)
@@ -638,7 +726,7 @@ def load_mesh(path, limits: Limits | None = None) -> Mesh:
     if total > limits.max_faces and limits.on_exceed != "simplify":
         raise MeshError(path, over)
 
-    seen: set = set()
+    seen: dict = {}
     pieces = []
     for transform, _, geom in instances:
         try:
@@ -661,10 +749,10 @@ def load_mesh(path, limits: Limits | None = None) -> Mesh:
     return mesh
 
 
-def _report_lost_textures(path, loaded: _Loaded, seen: set) -> None:
+def _report_lost_textures(path, loaded: _Loaded, seen: dict) -> None:
     """Warn once about base colour textures trimesh left out and files the resolver refused."""
     problems = loaded.resolver.problems
-    expected = len(_base_colour_images(loaded.header)) if loaded.header is not None else 0
+    expected = len(base_colour_images(loaded.header)) if loaded.header is not None else 0
     lost = max(0, expected - len(seen))
     if lost:
         why = "; ".join(f"referenced file {p}" for p in problems) or "image data could not be decoded"

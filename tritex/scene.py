@@ -18,7 +18,6 @@ import fnmatch
 import hashlib
 import json
 import re
-import struct
 import unicodedata
 import warnings
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .gltf_header import read_header
 from .io import MeshError, _piece_from_trimesh, load_trimesh_scene, merge, save_glb, write_bytes_atomic, write_json_atomic
 
 MANIFEST_VERSION = 1
@@ -95,25 +95,9 @@ def scene_instances(scene) -> list[Instance]:
     ]
 
 
-def _gltf_header(path) -> dict:
-    """The JSON header of a .glb/.gltf file ({} for other formats or unreadable headers)."""
-    path = Path(path)
-    try:
-        if path.suffix.lower() == ".gltf":
-            return json.loads(path.read_text(encoding="utf-8"))
-        if path.suffix.lower() == ".glb":
-            with open(path, "rb") as f:
-                head = f.read(20)
-                if len(head) == 20 and head[:4] == b"glTF" and head[16:20] == b"JSON":
-                    return json.loads(f.read(struct.unpack("<I", head[12:16])[0]))
-    except (OSError, ValueError):
-        pass
-    return {}
-
-
 def _dropped_features(path) -> list[str]:
     """glTF content that trimesh does not carry through a load/export round trip."""
-    header = _gltf_header(path)
+    header = read_header(path)
     dropped = [key for key in ("animations", "skins") if header.get(key)]
     if any("extensions" in n and "KHR_lights_punctual" in n["extensions"] for n in header.get("nodes", [])):
         dropped.append("lights")

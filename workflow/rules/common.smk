@@ -8,7 +8,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir)))
 from tritex import __version__ as TRITEX_VERSION
-from tritex.config import ConfigError, asset_table, resolve, scene_assignments, validate
+from tritex.config import NAME, ConfigError, asset_table, resolve, scene_assignments, validate
 
 try:
     validate(config, config_name=(workflow.configfiles or ["config"])[-1])
@@ -53,9 +53,10 @@ TRAIN_SETTINGS = shlex.quote(
 TRAIN_GPU = 1 if ON_GPU else 0
 TRAIN_MEM_MB = 32000 if ON_GPU else 6000
 TRAIN_RUNTIME = 240 if ON_GPU else 30
-LIMIT_ARGS = "--max-faces {max_faces} --max-texture-size {max_texture_size} --max-file-mb {max_file_mb} --on-exceed {on_exceed}".format(
-    **CFG["limits"]
-)
+LIMIT_ARGS = (
+    "--max-faces {max_faces} --max-texture-size {max_texture_size} --max-file-mb {max_file_mb} --on-exceed {on_exceed} "
+    "--max-texture-pixels {max_texture_pixels} --max-images {max_images} --max-instanced-faces {max_instanced_faces}"
+).format(**CFG["limits"])
 BAKE_ARGS = "--bake-mode {mode} --bake-size {size} --gutter {gutter} --uv-mode {uv_mode}".format(**CFG["bake"])
 TARGETS = sorted({t for _, _, t in TRANSFERS})
 
@@ -64,9 +65,8 @@ def _names_regex(names):
     return "|".join(sorted(map(re.escape, names))) or "$^"
 
 
-# The schema's name pattern, not a list of every name: matching stays O(1) with thousands of
-# targets, and unknown names still fail where the config is looked up.
-NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]*"
+# The schema's name pattern (tritex.config.NAME), not a list of every name: matching stays O(1)
+# with thousands of targets, and unknown names still fail where the config is looked up.
 
 
 wildcard_constraints:
@@ -75,7 +75,7 @@ wildcard_constraints:
     category=NAME,
     target=NAME,
     scene=_names_regex(SCENE_RULES),
-    part=r"[A-Za-z0-9_.-]+",
+    part=NAME,
     k=r"\d+",
     uid=r"[0-9a-f]{32}",
 

@@ -9,10 +9,14 @@ $defs:
     items: {type: number}
     minItems: 2
     maxItems: 2
+  name:
+    description: every name that becomes part of a path (categories, assets, scenes, scene parts); no '/', never '.' or '..'
+    type: string
+    pattern: "^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$"
   asset_map:
     type: object
     additionalProperties: {type: string, minLength: 1}
-    propertyNames: {pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]*$"}
+    propertyNames: {$ref: "#/$defs/name"}
 properties:
   preset:
     type: string
@@ -23,7 +27,8 @@ properties:
     minimum: 0
   categories:
     type: object
-    propertyNames: {pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]*$"}
+    minProperties: 1
+    propertyNames: {$ref: "#/$defs/name"}
     additionalProperties:
       type: object
       additionalProperties: false
@@ -34,6 +39,7 @@ properties:
   assets:
     type: object
     description: optional per-asset overrides
+    propertyNames: {$ref: "#/$defs/name"}
     additionalProperties:
       type: object
       additionalProperties: false
@@ -43,6 +49,7 @@ properties:
         rotate_z: {type: number}
   scenes:
     type: object
+    propertyNames: {$ref: "#/$defs/name"}
     additionalProperties:
       type: object
       additionalProperties: false
@@ -146,6 +153,9 @@ properties:
       max_texture_size: {type: integer, minimum: 1}
       max_file_mb: {type: number, exclusiveMinimum: 0}
       on_exceed: {type: string, enum: [refuse, simplify]}
+      max_texture_pixels: {type: integer, minimum: 1, description: "decoded base colour pixels of one asset, all its textures together; checked from image headers, refused whatever on_exceed says"}
+      max_images: {type: integer, minimum: 1, description: "images one glTF file may declare"}
+      max_instanced_faces: {type: integer, minimum: 4, description: "faces once every instance is expanded, refused from the header even with on_exceed simplify (with refuse, max_faces applies first)"}
   evaluation:
     type: object
     additionalProperties: false
@@ -156,4 +166,5 @@ properties:
       ground_truth:
         type: object
         description: "target asset -> textured ground-truth mesh (original frame), for PSNR/SSIM/dE"
+        propertyNames: {$ref: "#/$defs/name"}
         additionalProperties: {type: string}
