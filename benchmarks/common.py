@@ -168,9 +168,10 @@ sys.exit(rc)
 """
 
 
-def measure_command(module: str, argv: list[str], threads: int | None = None, cwd=None) -> dict:
+def measure_command(module: str, argv: list[str], threads: int | None = None, cwd=None, check: bool = True) -> dict:
     """Run `python -m module argv` in a fresh process: wall seconds (with interpreter start and
-    imports, what a user waits for), the module's own seconds and the process's peak RSS."""
+    imports, what a user waits for), the module's own seconds, the process's peak RSS and its
+    stderr. `check=False` measures a run that is meant to fail (a refused input) too."""
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as fh:
         report = fh.name
     try:
@@ -178,12 +179,12 @@ def measure_command(module: str, argv: list[str], threads: int | None = None, cw
         proc = subprocess.run([sys.executable, "-c", _MEASURE, report, module, *map(str, argv)],
                               env=thread_env(threads), cwd=cwd, capture_output=True, text=True)
         wall = time.perf_counter() - start
-        if proc.returncode != 0:
+        if check and proc.returncode != 0:
             raise RuntimeError(f"{module} {' '.join(map(str, argv))} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
         result = json.loads(Path(report).read_text())
     finally:
         Path(report).unlink(missing_ok=True)
-    return {"seconds": wall, **result}
+    return {"seconds": wall, "stderr": proc.stderr, **result}
 
 
 # ---------------------------------------------------------------------------------------------

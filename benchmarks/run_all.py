@@ -5,7 +5,7 @@
 Each benchmark runs as its own process, one after the other (they would only compete for the
 2 cores otherwise), with its output in results/bench/logs/<name>.log. The suite's own scripts
 (stages, scaling, scene, baselines, ablation) write results/bench/<name>.md, CSVs and PNGs; the
-older ones (projection, features, bake, feature_choice, dag) print markdown, which is saved as
+older ones (projection, features, bake, feature_choice, dag, hostile) print markdown, which is saved as
 <name>.md; quality writes results/bench/quality/quality.md. README.md then holds the machine
 (CPU model, cores, RAM, torch, date, load), a status line per benchmark and every table.
 A failing benchmark is reported in README.md and does not stop the others (exit status 1 at the end).
@@ -47,6 +47,7 @@ BENCHMARKS = {
     "quality": ("bench_quality.py", "Quality of the cpu preset (self-reconstruction, deformed targets)",
                 ["--meshes", "fish3", "--steps", "20"], [], True, False),
     "dag": ("bench_dag.py", "Workflow DAG build time for thousands of targets", ["--sizes", "1000"], [], False, False),
+    "hostile": ("bench_hostile.py", "Hostile files refused from their headers", [], [], False, False),
 }
 OWN = ("stages", "scaling", "scene", "baselines", "ablation")
 
