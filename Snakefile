@@ -1,5 +1,6 @@
 # tritex: texture transfer from one textured mesh to every mesh of its category (TriTex, CVPR 2025).
 # Run: snakemake --cores 2          (profiles/default is picked up automatically)
+import os
 from pathlib import Path
 
 from snakemake.utils import min_version
@@ -8,7 +9,8 @@ min_version("9.0")
 
 
 # config.yaml of the working directory; `--configfile` adds to it or, with no config.yaml, stands alone.
-if Path("config.yaml").exists():
+# `tritex run` sets TRITEX_ONLY_CONFIGFILE: it runs on the config it wrote and nothing else.
+if Path("config.yaml").exists() and not os.environ.get("TRITEX_ONLY_CONFIGFILE"):
 
     configfile: "config.yaml"
 

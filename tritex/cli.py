@@ -94,6 +94,21 @@ def _augment(p):
     return run
 
 
+def _settings(text: str) -> dict:
+    """`--settings` as config sections: a JSON object, else a one-line error naming the option."""
+    import json
+
+    from .config import ConfigError
+
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"--settings: not valid JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"--settings: expected a JSON object of config sections, e.g. '{{\"train\": {{\"steps\": 500}}}}', got {text.strip()[:40]!r}")
+    return value
+
+
 def _key_values(items) -> dict:
     out = {}
     for item in items or []:
@@ -180,12 +195,10 @@ def _train(p):
     p.add_argument("--no-augment", action="store_true", help="ablation: no train-time augmentation")
 
     def run(a):
-        import json
-
         from .config import resolve
         from .train import TrainConfig, train
 
-        overrides = json.loads(a.settings)
+        overrides = _settings(a.settings)
         resolved = resolve({"preset": a.preset, **overrides})
         cfg = TrainConfig.from_sections(resolved)
         if a.steps is not None:
@@ -254,11 +267,9 @@ def _run(p):
     p.add_argument("--settings", default="{}", help='JSON of config sections to override, e.g. \'{"train": {"steps": 500}}\'')
 
     def run(a):
-        import json
-
         from .oneshot import run as run_oneshot
 
-        for path in run_oneshot(a.source, a.target, a.out, a.method, a.preset, a.cores, overrides=json.loads(a.settings)):
+        for path in run_oneshot(a.source, a.target, a.out, a.method, a.preset, a.cores, overrides=_settings(a.settings)):
             print(path)
 
     return run

@@ -337,7 +337,9 @@ _COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 
 def _split_glb(path, data: bytes) -> list[tuple[int, memoryview]]:
     """The chunks of a GLB container (views, not copies), refusing wrong magic, versions and truncation by name."""
     if data[:4] != _GLB_MAGIC:
-        raise MeshError(path, f"cannot read mesh: not a GLB file (magic bytes {data[:4]!r}, expected {_GLB_MAGIC!r})")
+        # Through a link the bytes are another file's content: name the problem, not what it holds.
+        found = "the file it links to does not start with" if os.path.islink(path) else f"magic bytes {data[:4]!r}, expected"
+        raise MeshError(path, f"cannot read mesh: not a GLB file ({found} {_GLB_MAGIC!r})")
     if len(data) < 20:
         raise MeshError(path, f"cannot read mesh: truncated GLB: {len(data)} bytes, shorter than its 20-byte header")
     version, length = struct.unpack_from("<II", data, 4)

@@ -2,6 +2,7 @@
 
 It writes a config into the output directory and runs the same Snakemake workflow there, so
 results are cached in DIR/results and a rerun with one more target computes only that target.
+Only that config counts: a config.yaml or Snakemake profile lying around is not read.
 """
 
 from __future__ import annotations
@@ -9,19 +10,19 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 from .config import PACKAGE_DIR, ConfigError
 from .io import MeshError, atomic_path
+from .supervise import exclusive_use, failure_message, run_workflow, unlock_if_stale
 
 CATEGORY = "run"
 
 
 def asset_name(path: Path) -> str:
     """A config-safe asset name from a file name."""
-    name = re.sub(r"[^A-Za-z0-9_.-]", "_", path.stem)
+    name = re.sub(r"[^A-Za-z0-9_.-]", "_", path.stem)[:120]
     return name if re.match(r"^[A-Za-z0-9]", name) else f"a{name}"
 
 
@@ -44,14 +45,20 @@ def oneshot_config(source: Path, targets: list[Path], method: str, preset: str) 
 
 def run(source, targets, out_dir, method: str = "network", preset: str = "cpu", cores: int = 2, extra_args=(),
         overrides: dict | None = None) -> list[Path]:
+    """Write DIR/tritex-run.yaml, validate it, and run the workflow in DIR on that config alone.
+
+    Paths are made absolute but links are kept, so a link's name (and extension) is what counts.
+    """
     import yaml
 
-    source = Path(source).resolve()
-    targets = [Path(t).resolve() for t in targets]
+    from .config import asset_table, resolve, validate
+
+    source = Path(os.path.abspath(source))
+    targets = [Path(os.path.abspath(t)) for t in targets]
     for p in [source, *targets]:
         if not p.is_file():
             raise MeshError(p, "file not found")
-    out_dir = Path(out_dir).resolve()
+    out_dir = Path(os.path.abspath(out_dir))
     out_dir.mkdir(parents=True, exist_ok=True)
     snakefile = PACKAGE_DIR.parent / "Snakefile"
     if not snakefile.is_file():
@@ -62,20 +69,22 @@ def run(source, targets, out_dir, method: str = "network", preset: str = "cpu", 
             raise ConfigError(f"--settings may not set {key!r}; use --source/--target/--preset")
         config[key] = value
     config_path = out_dir / "tritex-run.yaml"
+    validate(config, config_name=f"{config_path.name} (from --source, --target and --settings)")
+    asset_table(resolve(config))
     with atomic_path(config_path) as tmp:
         tmp.write_text(yaml.safe_dump(config, sort_keys=False))
     src_name = next(iter(config["categories"][CATEGORY]["sources"]))
     wanted = {n: out_dir / "results" / "transfer" / CATEGORY / src_name / f"{n}.glb" for n in config["categories"][CATEGORY]["targets"]}
-    env = dict(os.environ)
-    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
-    cmd = [
+    base = [
         sys.executable, "-m", "snakemake", "--snakefile", str(snakefile), "--directory", str(out_dir),
-        "--configfile", str(config_path), "--cores", str(cores), "--rerun-incomplete", *extra_args,
-        *[str(p.relative_to(out_dir)) for p in wanted.values()],
+        "--configfile", str(config_path), "--profile", "none", "--workflow-profile", "none",
     ]
-    proc = subprocess.run(cmd, env=env)
-    if proc.returncode != 0:
-        raise RuntimeError(f"the workflow failed (exit {proc.returncode}); see the logs under {out_dir / 'results' / 'logs'}")
+    targets = [str(p.relative_to(out_dir)) for p in wanted.values()]
+    with exclusive_use(out_dir) as lock:
+        unlock_if_stale(out_dir, base)
+        code = run_workflow([*base, "--cores", str(cores), "--rerun-incomplete", "--printshellcmds", *extra_args, *targets], lock)
+    if code != 0:
+        raise RuntimeError(failure_message(out_dir, code))
     written = []
     for name, result in wanted.items():
         final = out_dir / f"{Path(config['categories'][CATEGORY]['targets'][name]).stem}.glb"
