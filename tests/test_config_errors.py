@@ -62,6 +62,19 @@ CASES = {
         ["missing scene files", "farm (/nonexistent/farm.glb)"],
     ),
     "assets override of an unknown asset": (with_changes(assets={"whale": {"rotate_y": 90}}), ["assets.whale", "'whale'"]),
+    "scene name that climbs out of results": (
+        with_changes(scenes={"../../../x": {"file": FARM, "assign": {"fish_*": "fish/blub"}}}),
+        ["key 'scenes'", "name '../../../x' is not allowed"],
+    ),
+    "category name with a slash": (
+        with_changes(categories={"fish/../..": {"sources": {"blub": BLUB}}}, scenes={}),
+        ["key 'categories'", "name 'fish/../..' is not allowed"],
+    ),
+    "no categories": (with_changes(categories={}, scenes={}), ["key 'categories'", "should be non-empty"]),
+    "scene glob that matches no node": (
+        with_changes(scenes={"farm": {"file": FARM, "assign": {"fsh_*": "fish/blub"}}}),
+        ["scenes.farm.assign.fsh_*", f"the glob matches no mesh node of {FARM}"],
+    ),
 }
 
 
@@ -102,3 +115,18 @@ def test_a_real_run_with_a_bad_config_runs_no_job(tmp_path):
     assert proc.returncode != 0
     assert "key 'augment.count'" in error_line(out)
     assert not (work / "results").exists() and "Select jobs to execute" not in out
+
+
+def test_a_duplicate_key_is_one_line_before_any_job(tmp_path):
+    """YAML itself keeps the last of two equal keys; here the second `bake` is an error naming its line."""
+    work = tmp_path / "work"
+    work.mkdir()
+    cfg = tmp_path / "config.yaml"
+    text = yaml.safe_dump(valid_config())
+    cfg.write_text(text + "bake: {mode: texture}\nbake: {mode: vertex}\n")
+    proc = run_snakemake(work, "-n", "--cores", "1", "--configfile", str(cfg), check=False, timeout=300)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0
+    line_no = len(text.splitlines()) + 2
+    assert f"{cfg}: line {line_no}: duplicate key 'bake'" in error_line(out)
+    assert "Building DAG of jobs" not in out and not (work / "results").exists()

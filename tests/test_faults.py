@@ -9,6 +9,7 @@ file under the final name is always either absent, the previous good one, or the
 import errno
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -222,30 +223,30 @@ def test_kill_during_glb_write_leaves_no_truncated_file(tmp_path):
 
 SITECUSTOMIZE_HANG_BEFORE_JSON = textwrap.dedent(
     """
-    # Test hook: inside a `tritex` process, stop forever just before the first .json write.
+    # Test hook: inside a `tritex` process, stop forever just before the first .json write
+    # (normalize's GLB is then written to its temporary file, not yet renamed into place).
     import os, sys
     _marker = os.environ.get("TRITEX_FAULT_MARKER")
     if _marker and os.path.basename(sys.argv[0]) == "tritex":
+        import pathlib
         import time
-        from pathlib import Path
-        import tritex.io as _io
 
-        _write = _io.write_bytes_atomic
+        _write = pathlib.Path.write_bytes
 
-        def _hang(path, data):
-            if str(path).endswith(".json"):
-                Path(_marker).write_text(str(os.getpid()))
+        def _hang(self, data):
+            if self.name.endswith(".json"):
+                pathlib.Path(_marker).write_text(str(os.getpid()))
                 while True:
                     time.sleep(1)
-            _write(path, data)
+            return _write(self, data)
 
-        _io.write_bytes_atomic = _hang
+        pathlib.Path.write_bytes = _hang
     """
 )
 
 
 def test_snakemake_killed_mid_job_marks_output_incomplete_and_rerun_rebuilds(tmp_path):
-    """normalize writes its GLB, then its JSON; both Snakemake and the job die in between."""
+    """normalize writes its GLB, then its JSON, then renames both; Snakemake and the job die between the writes."""
     work = tmp_path / "work"
     (work / "meshes").mkdir(parents=True)
     (work / "meshes" / "clownfish.glb").write_bytes(CLOWNFISH.read_bytes())
@@ -279,14 +280,17 @@ def test_snakemake_killed_mid_job_marks_output_incomplete_and_rerun_rebuilds(tmp
             if job_pid is not None:
                 os.kill(job_pid, signal.SIGKILL)
     glb = work / "results" / "normalized" / "clownfish.glb"
-    assert glb.exists() and not (work / target).exists()
+    # The pair is written together: neither half is in place, only their hidden temporary files.
+    assert not glb.exists() and not (work / target).exists()
+    leftovers = [p.name for p in glb.parent.iterdir()]
+    assert leftovers and all(n.startswith((".clownfish.glb.", ".clownfish.json.")) for n in leftovers), leftovers
     assert any((work / ".snakemake" / "incomplete").iterdir())
 
-    # Without --rerun-incomplete Snakemake refuses the half-done job by name ...
+    # With no half-written output, even without --rerun-incomplete Snakemake plans the job again ...
     proc = run_snakemake(work, "-n", "--workflow-profile", "none", "--cores", "1", target, "--configfile", str(cfg), check=False)
     out = proc.stdout + proc.stderr
-    assert proc.returncode != 0 and "IncompleteFilesException" in out and "results/normalized/clownfish.glb" in out
-    # ... and after --unlock (the killed Snakemake left its lock) the default profile's rerun-incomplete rebuilds it.
+    assert "IncompleteFilesException" not in out and re.search(r"^normalize\s+1$", out, re.M), out[-3000:]
+    # ... and after --unlock (the killed Snakemake left its lock) it rebuilds it.
     run_snakemake(work, "--unlock", "--configfile", str(cfg))
     run_snakemake(work, "--cores", "1", target, "--configfile", str(cfg))
     assert json.loads((work / target).read_text())["to_normalized"]

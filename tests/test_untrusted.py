@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from conftest import DEMO
+from test_hostile import TET_F, TET_V, glb_bytes, split_glb
 from tritex.cli import main
 from tritex.io import MeshError
 from tritex.train import CHECKPOINT_FORMAT, load_checkpoint, read_checkpoint
@@ -218,14 +219,15 @@ def tiny_png(side: int) -> bytes:
 
 
 def glb_file(path: Path, header: dict, binary: bytes) -> Path:
-    import struct
-
-    js = json.dumps(header).encode()
-    js += b" " * (-len(js) % 4)
-    binary += b"\0" * (-len(binary) % 4)
-    body = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(binary), 0x004E4942) + binary
-    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    path.write_bytes(glb_bytes(header, binary))
     return path
+
+
+def edit_glb(path: Path, change) -> Path:
+    """Apply `change(header)` to a GLB's JSON, keeping its binary chunk."""
+    header, binary = split_glb(path.read_bytes())
+    change(header)
+    return glb_file(path, header, bytes(binary))
 
 
 def hostile_glb(path: Path, instances: int = 1, images: int = 0, image_uri: str | None = None, cycle=False) -> Path:
@@ -325,3 +327,89 @@ def test_scene_graph_cycle_is_one_line_naming_the_file(tmp_path, capsys):
     assert code == 2 and len(err.splitlines()) == 1, err
     assert str(src) in err and "the scene graph has a cycle: node 1 'loop_a' is its own ancestor" in err
     assert "Iteration limit" not in err
+
+
+# ---------------------------------------------------------------------------------------------
+# the smaller gaps: one line naming the file and the problem, or a warning where loading goes on
+
+
+def normalize_cli(capsys, src, out: Path):
+    return run_cli(capsys, "normalize", src, out / "out.glb", "--transform", out / "out.json")
+
+
+@pytest.mark.parametrize("field, value, problem", [
+    ("byteLength", 10**9, "glTF bufferView 0 (bytes 0..1,000,000,000) lies outside buffer 0 of"),
+    ("byteOffset", -4, "glTF bufferView 0 has an invalid byteOffset -4"),
+    ("buffer", 7, "glTF bufferView 0 names buffer 7; the file has 1"),
+])
+def test_malformed_buffer_view_is_named(tmp_path, capsys, field, value, problem):
+    src = edit_glb(hostile_glb(tmp_path / "bv.glb"), lambda h: h["bufferViews"][0].update({field: value}))
+    code, err = normalize_cli(capsys, src, tmp_path)
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert str(src) in err and problem in err and "AssertionError" not in err
+
+
+def test_a_link_to_a_text_file_does_not_print_its_bytes(tmp_path, capsys):
+    secret = tmp_path / "notes.txt"
+    secret.write_text("hunter2 is the password\n")
+    link = tmp_path / "shark.glb"
+    link.symlink_to(secret)
+    code, err = normalize_cli(capsys, link, tmp_path)
+    assert code == 2 and str(link) in err and "not a GLB file (the file it links to does not start with b'glTF')" in err
+    assert "hunt" not in err
+
+
+def ply_with(vertices, faces, path: Path) -> Path:
+    import numpy as np
+    import trimesh
+
+    trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces), process=False).export(path)
+    return path
+
+
+def test_a_huge_coordinate_is_named_not_called_degenerate(tmp_path, capsys):
+    src = ply_with(TET_V[:3] + [[0, 0, 3.4e38]], TET_F, tmp_path / "far.ply")
+    code, err = normalize_cli(capsys, src, tmp_path)
+    assert code == 2 and str(src) in err
+    assert "a coordinate as large as 3.4e+38 dwarfs the rest of the mesh" in err and "(zero area)" not in err
+
+
+def test_a_huge_unreferenced_vertex_does_not_spoil_the_mesh(tmp_path):
+    from tritex.mesh import normalize
+
+    src = ply_with(TET_V + [[3.4e38, 0, 0]], TET_F, tmp_path / "stray.ply")
+    result = normalize(src)
+    assert len(result.mesh.faces) == 4 and abs(result.mesh.vertices.max() - 0.5) < 1e-9
+
+
+def test_a_material_naming_a_missing_texture_warns(tmp_path):
+    from tritex.io import MeshWarning, load_mesh
+
+    (tmp_path / "small.png").write_bytes(tiny_png(4))
+    src = edit_glb(hostile_glb(tmp_path / "dangling.glb", images=1, image_uri="small.png"),
+                   lambda h: h["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"].update(index=5))
+    with pytest.warns(MeshWarning, match=r"dangling.glb: material 0 points at texture 5, which the file does not have \(1 textures\); the material is treated as untextured"):
+        mesh = load_mesh(src)
+    assert not mesh.has_texture
+
+
+def test_normalize_writes_its_glb_and_json_together(tmp_path, capsys, monkeypatch):
+    """The JSON half failing leaves the previous pair as it was: no new GLB beside an old JSON."""
+    import errno
+
+    out = tmp_path / "results"
+    src = DEMO / "fish" / "shark.glb"
+    assert normalize_cli(capsys, src, out)[0] == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    real = Path.write_bytes
+
+    def full_on_json(self, data):
+        if self.name.endswith(".json"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", full_on_json)
+    code, err = run_cli(capsys, "normalize", src, out / "out.glb", "--transform", out / "out.json", "--rotate", "0", "90", "0")
+    monkeypatch.undo()
+    assert code == 1 and err == f"tritex normalize: error: {out / 'out.json'}: cannot write: no space left on device"
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

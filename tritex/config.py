@@ -212,6 +212,22 @@ def scene_assignments(config: dict) -> dict[str, list[tuple[str, str, str]]]:
     return out
 
 
+def check_scene_globs(config: dict, assignments: dict) -> None:
+    """Every scene glob must match a mesh node of its glTF/GLB file, read from the file's header only."""
+    from .gltf_header import glob_matches_a_node, mesh_node_names, read_header
+
+    for scene, rules in assignments.items():
+        path = config["scenes"][scene]["file"]
+        header = read_header(path)
+        if not header:
+            continue  # other formats, or a file the scene_plan job will report
+        names = mesh_node_names(header)
+        for pattern, _, _ in rules:
+            if not glob_matches_a_node(pattern, names):
+                shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
+                raise ConfigError(f"config.yaml: key 'scenes.{scene}.assign.{pattern}': the glob matches no mesh node of {path} (mesh nodes: {shown or 'none'})")
+
+
 def match_assignment(node_name: str, rules) -> tuple[str, str] | None:
     """First (category, source) whose glob matches a scene node name."""
     for pattern, cat, src in rules:
@@ -220,14 +236,41 @@ def match_assignment(node_name: str, rules) -> tuple[str, str] | None:
     return None
 
 
+def _unique_keys_loader():
+    """A SafeLoader that refuses a key twice in one mapping (plain YAML keeps the last silently)."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            seen = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                if not isinstance(key, (str, int, float, bool)):
+                    continue  # SafeLoader itself refuses unhashable keys
+                if key in seen:
+                    raise _DuplicateKey(key, key_node.start_mark.line + 1)
+                seen.add(key)
+            return super().construct_mapping(node, deep)
+
+    return UniqueKeyLoader
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key, line: int):
+        super().__init__(f"line {line}: duplicate key {key!r} (YAML would silently keep only the last one)")
+
+
 def load_yaml(path) -> dict:
+    """A YAML file as a mapping; a missing file, bad YAML or a duplicate key is a one-line ConfigError."""
     import yaml
 
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_unique_keys_loader())
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except _DuplicateKey as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(data, dict):

@@ -145,6 +145,21 @@ def atomic_path(path, suffix: str | None = None):
     A crash or an exception leaves no file under the final name, and never a truncated one.
     """
     path = Path(path)
+    tmp = _temp_beside(path, suffix)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        error = _failure(path, tmp, exc)
+        if error is exc:
+            raise
+        raise error from None
+
+
+def _temp_beside(path: Path, suffix: str | None = None) -> str:
+    """A new hidden temporary file beside `path` (its folder made if need be), with the umask's mode."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(
@@ -157,18 +172,14 @@ def atomic_path(path, suffix: str | None = None):
         raise error from None
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_umask())
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        # An error about another file opened inside the block (an unreadable input) stays as it is.
-        other_file = isinstance(exc, OSError) and exc.filename not in (None, tmp)
-        error = None if other_file else _write_error(path, exc)
-        if error is not None:
-            raise error from None
-        raise
+    return tmp
+
+
+def _failure(path: Path, tmp, exc: BaseException) -> BaseException:
+    """What to raise for `exc` while writing `path` through `tmp`: a WriteError naming `path` for disk errors."""
+    # An error about another file opened meanwhile (an unreadable input) stays as it is.
+    other_file = isinstance(exc, OSError) and exc.filename not in (None, tmp)
+    return (None if other_file else _write_error(path, exc)) or exc
 
 
 def _umask() -> int:
@@ -183,8 +194,38 @@ def write_bytes_atomic(path, data: bytes) -> None:
         Path(tmp).write_bytes(data)
 
 
+def json_bytes(obj) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()
+
+
 def write_json_atomic(path, obj) -> None:
-    write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+    write_bytes_atomic(path, json_bytes(obj))
+
+
+def write_files_together(items: list[tuple[object, bytes]]) -> None:
+    """Write (path, bytes) outputs that belong together, such as a mesh and its transform.
+
+    Each goes to a temporary file first; they are renamed into place, in order, only once every
+    one is written, so a failure on one never leaves another new beside an old partner, and a
+    kill leaves only hidden temporary files. An error names the output it happened on.
+    """
+    temps: list[str] = []
+    path, tmp = None, None
+    try:
+        for path, data in items:
+            tmp = _temp_beside(Path(path))
+            temps.append(tmp)
+            Path(tmp).write_bytes(data)
+        for tmp, (path, _) in zip(temps, items):
+            os.replace(tmp, path)
+    except BaseException as exc:
+        for leftover in temps:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(leftover)
+        error = _failure(Path(path), tmp, exc)
+        if error is exc:
+            raise
+        raise error from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -828,7 +869,10 @@ def mesh_factor(mat: Material) -> np.ndarray:
     return np.asarray(mat.factor, np.float32).reshape(1, 4)
 
 
+def glb_bytes(mesh: Mesh) -> bytes:
+    return to_trimesh_scene(mesh).export(file_type="glb")
+
+
 def save_glb(mesh: Mesh, path) -> None:
     """Write `mesh` as GLB atomically."""
-    data = to_trimesh_scene(mesh).export(file_type="glb")
-    write_bytes_atomic(path, data)
+    write_bytes_atomic(path, glb_bytes(mesh))

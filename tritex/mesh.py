@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import Limits, Mesh, MeshError, load_mesh, save_glb, write_json_atomic
+from .io import Limits, Mesh, MeshError, glb_bytes, json_bytes, load_mesh, save_glb, write_files_together
 
 
 def rotation_matrix(degrees_xyz) -> np.ndarray:
@@ -57,8 +57,13 @@ def clean(mesh: Mesh, path) -> Mesh:
         | (mesh.faces[:, 1] == mesh.faces[:, 2])
         | (mesh.faces[:, 0] == mesh.faces[:, 2])
     )
-    scale = float(np.ptp(mesh.vertices, axis=0).max()) if len(mesh.vertices) else 0.0
+    used = mesh.vertices[np.unique(mesh.faces)]  # a stray unreferenced vertex must not set the scale
+    scale = float(np.ptp(used, axis=0).max())
     keep = ~repeated & (area2 > max(scale**2 * 1e-14, 1e-30))
+    if not keep.any() and (~repeated & (area2 > 1e-30)).any():
+        far = float(np.abs(used).max())
+        raise MeshError(path, f"all {len(mesh.faces)} faces are degenerate next to its extent of {scale:.3g}: "
+                              f"a coordinate as large as {far:.3g} dwarfs the rest of the mesh")
     if not keep.any():
         raise MeshError(path, f"all {len(mesh.faces)} faces are degenerate (zero area)")
     out = mesh.copy()
@@ -120,11 +125,8 @@ def normalize_file(
     src, out_glb, out_json, rotation_deg=(0.0, 0.0, 0.0), require_appearance=False, limits: Limits | None = None
 ) -> NormalizeResult:
     result = normalize(src, rotation_deg, require_appearance, limits)
-    save_glb(result.mesh, out_glb)
-    write_json_atomic(
-        out_json,
-        transform_record(result.transform, source=os.fsdecode(src), rotation_deg=list(map(float, rotation_deg))),
-    )
+    record = transform_record(result.transform, source=os.fsdecode(src), rotation_deg=list(map(float, rotation_deg)))
+    write_files_together([(out_glb, glb_bytes(result.mesh)), (out_json, json_bytes(record))])
     return result
 
 
@@ -201,6 +203,6 @@ def augment_file(src, out_glb, out_json, index: int, cfg: AugmentConfig) -> Mesh
     mesh = load_mesh(src)
     t = augmentation_transform(index, cfg)
     out = transformed(mesh, t)
-    save_glb(out, out_glb)
-    write_json_atomic(out_json, {"index": index, "seed": cfg.seed, "transform": t.tolist(), "source": str(src)})
+    record = {"index": index, "seed": cfg.seed, "transform": t.tolist(), "source": str(src)}
+    write_files_together([(out_glb, glb_bytes(out)), (out_json, json_bytes(record))])
     return out

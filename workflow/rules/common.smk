@@ -8,9 +8,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir)))
 from tritex import __version__ as TRITEX_VERSION
-from tritex.config import NAME, ConfigError, asset_table, resolve, scene_assignments, validate
+from tritex.config import NAME, ConfigError, asset_table, check_scene_globs, load_yaml, resolve, scene_assignments, validate
 
 try:
+    for _path in workflow.configfiles:
+        load_yaml(_path)  # Snakemake's own reading keeps the last of a duplicated key silently
     validate(config, config_name=(workflow.configfiles or ["config"])[-1])
     CFG = resolve(config)
     ASSETS = asset_table(CFG, base_dir=Path.cwd())
@@ -18,6 +20,7 @@ try:
     _missing_scenes = [f"{n} ({s['file']})" for n, s in (CFG.get("scenes") or {}).items() if not Path(s["file"]).is_file()]
     if _missing_scenes:
         raise ConfigError(f"config.yaml: missing scene files: {', '.join(_missing_scenes)}")
+    check_scene_globs(CFG, SCENE_RULES)
 except ConfigError as exc:
     raise WorkflowError(str(exc)) from None
 
