@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
 from conftest import DEMO
 from test_hostile import TET_F, TET_V, glb_bytes, split_glb
@@ -413,3 +414,25 @@ def test_normalize_writes_its_glb_and_json_together(tmp_path, capsys, monkeypatc
     monkeypatch.undo()
     assert code == 1 and err == f"tritex normalize: error: {out / 'out.json'}: cannot write: no space left on device"
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_workflow_paths_stay_in_results_for_odd_names_and_hostile_node_names(tmp_path):
+    """Through Snakemake: the odd names the pattern allows and part ids made from hostile GLB node names."""
+    from conftest import run_snakemake
+    from test_faults import dry_run_jobs
+
+    work = tmp_path / "work"
+    work.mkdir()
+    scene = write_scene_with_node_names(tmp_path / "scene.glb", SCENE_NODE_NAMES)
+    config = {"categories": {"_.x": {"sources": {"a..b": str(DEMO / "fish" / "blub.glb")}, "targets": {"_": str(DEMO / "fish" / "shark.glb")}}},
+              "scenes": {"s..1": {"file": str(scene), "assign": {"*": "_.x/a..b"}}}, "simplify": {"faces": 400}}
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text(yaml.safe_dump(config))
+    run_snakemake(work, "results/scenes/s..1/plan.json", "--cores", "1", "--configfile", str(cfg), timeout=300)
+    proc = run_snakemake(work, "-n", "--cores", "1", "--configfile", str(cfg), timeout=300)
+    writes = [w for job in dry_run_jobs(proc.stdout + proc.stderr) for w in job["writes"]]
+    parts = {Path(w).parts[4] for w in writes if w.startswith("results/scenes/s..1/parts/")}
+    assert len(parts) == len(SCENE_NODE_NAMES), parts
+    results = (work / "results").resolve()
+    outside = [w for w in writes if not (work / w).resolve().is_relative_to(results)]
+    assert len(writes) > 50 and not outside, outside
