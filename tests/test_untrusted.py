@@ -436,3 +436,12 @@ def test_workflow_paths_stay_in_results_for_odd_names_and_hostile_node_names(tmp
     results = (work / "results").resolve()
     outside = [w for w in writes if not (work / w).resolve().is_relative_to(results)]
     assert len(writes) > 50 and not outside, outside
+
+
+@pytest.mark.parametrize("settings", ["[1]", "null", "7"])
+def test_train_settings_must_be_an_object(tmp_path, capsys, settings):
+    code, err = run_cli(capsys, "train", DEMO / "fish" / "blub.glb", tmp_path / "m.pt", "--features", tmp_path / "f.h5",
+                        "--settings", settings)
+    assert code == 2 and err == (f"tritex train: error: --settings: expected a JSON object of config sections, "
+                                 f"e.g. '{{\"train\": {{\"steps\": 500}}}}', got {settings!r}")
+    assert not (tmp_path / "m.pt").exists()

@@ -57,12 +57,25 @@ def exclusive_use(out_dir: Path):
 _WORKFLOW_PROCESS = re.compile(rb"snakemake|(^|[\0/ ])tritex[\0 ]")
 
 
+def _ancestors() -> set[int]:
+    """This process and its parents (a shell that started `tritex run` in the folder is no worker)."""
+    out, pid = set(), os.getpid()
+    while pid > 1 and pid not in out:
+        out.add(pid)
+        try:
+            pid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            break
+    return out
+
+
 def workers_in(folder: Path) -> list[tuple[int, str]]:
     """(pid, command) of live Snakemake or tritex processes whose working directory is `folder`."""
     out = []
+    mine = _ancestors()
     for entry in Path("/proc").glob("[0-9]*"):
         pid = int(entry.name)
-        if pid == os.getpid():
+        if pid in mine:
             continue
         try:
             if os.readlink(entry / "cwd") != str(folder):
