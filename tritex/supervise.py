@@ -176,32 +176,30 @@ def failure_message(out_dir: Path, code: int) -> str:
     """One line naming the failed job(s) and their logs, from Snakemake's log of this run."""
     logs = sorted((out_dir / ".snakemake" / "log").glob("*.snakemake.log"), key=lambda p: p.stat().st_mtime)
     text = logs[-1].read_text(errors="replace") if logs else ""
-    failed = []
+    failed, job_logs = [], []
     for block in re.split(r"\n(?=Error in rule )", text)[1:]:
         rule = re.match(r"Error in rule (\S+?):", block).group(1)
         wildcards = re.search(r"^\s+wildcards: (.+)$", block, re.M)
         log = re.search(r"^\s+log: (\S+)", block, re.M)
         job = f"{rule} ({wildcards.group(1)})" if wildcards else rule
         failed.append(f"job {job} failed, see {out_dir / log.group(1)}" if log else f"job {job} failed")
+        if log:
+            job_logs.append(out_dir / log.group(1))
     if not failed:
         where = f"; Snakemake's log: {logs[-1]}" if logs else ""
         return f"the workflow failed (exit {code}){where}"
-    first_error = _last_error_line(out_dir, text)
-    return f"the workflow failed (exit {code}): {'; '.join(dict.fromkeys(failed))}{first_error}"
+    detail = _error_line(job_logs[0]) if job_logs else ""
+    return f"the workflow failed (exit {code}): {'; '.join(dict.fromkeys(failed))}{detail}"
 
 
-def _last_error_line(out_dir: Path, text: str) -> str:
-    """': <the first job log's error line>' when that log has one, else ''."""
-    log = re.search(r"^\s+log: (\S+)", text, re.M)
-    if log is None:
-        return ""
+def _error_line(job_log: Path) -> str:
+    """' (<the job log's last error line>)' when it has one, else ''."""
     try:
-        lines = (out_dir / log.group(1)).read_text(errors="replace").strip().splitlines()
+        lines = job_log.read_text(errors="replace").strip().splitlines()
     except OSError:
         return ""
     errors = [line for line in lines if ": error: " in line]
     return f" ({errors[-1].strip()})" if errors else ""
-
 
 if __name__ == "__main__":
     sys.exit(guard(int(sys.argv[1]), sys.argv[2:]))
