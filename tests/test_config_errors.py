@@ -71,10 +71,6 @@ CASES = {
         ["key 'categories'", "name 'fish/../..' is not allowed"],
     ),
     "no categories": (with_changes(categories={}, scenes={}), ["key 'categories'", "should be non-empty"]),
-    "scene glob that matches no node": (
-        with_changes(scenes={"farm": {"file": FARM, "assign": {"fsh_*": "fish/blub"}}}),
-        ["scenes.farm.assign.fsh_*", f"the glob matches no mesh node of {FARM}"],
-    ),
 }
 
 
@@ -130,3 +126,13 @@ def test_a_duplicate_key_is_one_line_before_any_job(tmp_path):
     line_no = len(text.splitlines()) + 2
     assert f"{cfg}: line {line_no}: duplicate key 'bake'" in error_line(out)
     assert "Building DAG of jobs" not in out and not (work / "results").exists()
+
+
+def test_a_scene_glob_that_matches_no_node_warns_before_any_job(tmp_path):
+    """Read from the scene's header when the workflow is parsed (here: only listing rules, no DAG, no job)."""
+    config = with_changes(scenes={"farm": {"file": FARM, "assign": {"fish_*": "fish/blub", "fsh_*": "fish/blub"}}})
+    work, proc = snakemake_with(tmp_path, config, "--list-rules")
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    warning = f"warning: config.yaml: key 'scenes.farm.assign.fsh_*': the glob matches no mesh node of {FARM} (mesh nodes: cow_1,"
+    assert warning in proc.stderr and "scene_plan" in proc.stdout and not (work / "results").exists()
+    assert proc.stderr.count("the glob matches no mesh node") == 1  # fish_* matches

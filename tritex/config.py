@@ -212,20 +212,25 @@ def scene_assignments(config: dict) -> dict[str, list[tuple[str, str, str]]]:
     return out
 
 
-def check_scene_globs(config: dict, assignments: dict) -> None:
-    """Every scene glob must match a mesh node of its glTF/GLB file, read from the file's header only."""
+def unmatched_scene_globs(config: dict, assignments: dict) -> list[str]:
+    """A warning for every scene glob that matches no mesh node of its glTF/GLB file (header only).
+
+    A warning, not an error: the scene is still stylized for the globs that do match.
+    """
     from .gltf_header import glob_matches_a_node, mesh_node_names, read_header
 
+    out = []
     for scene, rules in assignments.items():
         path = config["scenes"][scene]["file"]
         header = read_header(path)
         if not header:
             continue  # other formats, or a file the scene_plan job will report
         names = mesh_node_names(header)
+        shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
         for pattern, _, _ in rules:
             if not glob_matches_a_node(pattern, names):
-                shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
-                raise ConfigError(f"config.yaml: key 'scenes.{scene}.assign.{pattern}': the glob matches no mesh node of {path} (mesh nodes: {shown or 'none'})")
+                out.append(f"config.yaml: key 'scenes.{scene}.assign.{pattern}': the glob matches no mesh node of {path} (mesh nodes: {shown or 'none'})")
+    return out
 
 
 def match_assignment(node_name: str, rules) -> tuple[str, str] | None:

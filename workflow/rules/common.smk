@@ -8,7 +8,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir)))
 from tritex import __version__ as TRITEX_VERSION
-from tritex.config import NAME, ConfigError, asset_table, check_scene_globs, load_yaml, resolve, scene_assignments, validate
+from tritex.config import NAME, ConfigError, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
 
 try:
     for _path in workflow.configfiles:
@@ -20,7 +20,8 @@ try:
     _missing_scenes = [f"{n} ({s['file']})" for n, s in (CFG.get("scenes") or {}).items() if not Path(s["file"]).is_file()]
     if _missing_scenes:
         raise ConfigError(f"config.yaml: missing scene files: {', '.join(_missing_scenes)}")
-    check_scene_globs(CFG, SCENE_RULES)
+    for _message in unmatched_scene_globs(CFG, SCENE_RULES):
+        print(f"warning: {_message}", file=sys.stderr)
 except ConfigError as exc:
     raise WorkflowError(str(exc)) from None
 
