@@ -10,7 +10,9 @@ peak RSS):
   - "instances": a GLB of one 12-face box shown by N nodes (1.2M faces at N = 100,000),
     refused by limits.max_faces from the node and accessor counts, before trimesh builds the
     scene graph.
-The issue's goal: refused in under 2 s at under 500 MB. Expected time: about 10 s in all.
+The issue's goal: refused in under 2 s at under 500 MB. For comparison, the same box shown by
+--within nodes (960k faces at 80,000, under the caps) is loaded and written as the normalized GLB.
+Expected time: about 30 s in all.
 """
 
 from __future__ import annotations
@@ -87,6 +89,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--instances", type=int, default=100_000)
     p.add_argument("--side", type=int, default=8192)
+    p.add_argument("--within", type=int, default=80_000, help="instances of the loaded comparison file (0: skip it)")
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args()
     rows = []
@@ -102,8 +105,15 @@ def main() -> None:
             if m["rc"] != 2 or (folder / "out.glb").exists():
                 sys.exit(f"{name}: expected a refusal (exit 2, no output), got exit {m['rc']}:\n{m['stderr'][-2000:]}")
             size = src.stat().st_size + sum(f.stat().st_size for f in folder.glob("*.png"))
-            rows.append({"file": name, "size_kb": size / 1024, "refused_s": m["seconds"], "in_process_s": m["inner_seconds"],
-                         "peak_rss_mb": m["peak_rss_mb"], "error": m["stderr"].strip().split(".glb: ", 1)[-1]})
+            rows.append({"file": name, "size_kb": size / 1024, "seconds": m["seconds"], "in_process_s": m["inner_seconds"],
+                         "peak_rss_mb": m["peak_rss_mb"], "outcome": m["stderr"].strip().split(".glb: ", 1)[-1]})
+        if a.within:
+            src = many_instances(folder, a.within)
+            argv = ["normalize", str(src), str(folder / "out.glb"), "--transform", str(folder / "out.json")]
+            m = common.measure_command("tritex.cli", argv, threads=a.threads)
+            rows.append({"file": f"{a.within:,} instances of a 12-face box (under the caps)", "size_kb": src.stat().st_size / 1024,
+                         "seconds": m["seconds"], "in_process_s": m["inner_seconds"], "peak_rss_mb": m["peak_rss_mb"],
+                         "outcome": f"loaded, {(folder / 'out.glb').stat().st_size / 2**20:.0f} MB GLB written"})
     print(common.markdown_table(rows, list(rows[0])))
 
 

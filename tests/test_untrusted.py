@@ -320,6 +320,7 @@ def test_instanced_faces_within_the_cap_load_every_instance(tmp_path):
 
     mesh = load_mesh(hostile_glb(tmp_path / "herd.glb", instances=40), Limits(max_faces=80))
     assert len(mesh.faces) == 80
+    assert len(mesh.materials) == 1  # the instances share their material instead of bringing 40 copies
 
 
 def test_scene_graph_cycle_is_one_line_naming_the_file(tmp_path, capsys):

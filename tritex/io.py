@@ -702,12 +702,17 @@ def _piece_from_trimesh(geom, path="<mesh>", limits: Limits | None = None, seen:
 
 
 def merge(pieces: list[Mesh]) -> Mesh:
-    """Concatenate meshes into one, keeping every piece's materials, UVs and vertex colours."""
+    """Concatenate meshes into one, keeping every piece's materials, UVs and vertex colours.
+
+    Materials that are the same (one decoded image, factor and name) become one, so the instances
+    of a mesh do not each bring their own copy into the merged mesh and every file written from it.
+    """
     if len(pieces) == 1:
         return pieces[0]
     any_uv = any(p.uv is not None for p in pieces)
     any_col = any(p.colors is not None for p in pieces)
     verts, faces, uvs, cols, fmat, mats = [], [], [], [], [], []
+    index: dict[tuple, int] = {}
     offset = 0
     for p in pieces:
         verts.append(p.vertices)
@@ -716,8 +721,14 @@ def merge(pieces: list[Mesh]) -> Mesh:
             uvs.append(p.uv if p.uv is not None else np.zeros((len(p.vertices), 2), np.float32))
         if any_col:
             cols.append(p.colors if p.colors is not None else np.ones((len(p.vertices), 4), np.float32))
-        fmat.append(p.face_material + len(mats))
-        mats.extend(p.materials)
+        remap = []
+        for m in p.materials:
+            key = (id(m.image), np.asarray(m.factor, np.float32).tobytes(), m.name)
+            if key not in index:
+                index[key] = len(mats)
+                mats.append(m)
+            remap.append(index[key])
+        fmat.append(np.asarray(remap, np.int32)[p.face_material])
         offset += len(p.vertices)
     return Mesh(
         np.concatenate(verts),
