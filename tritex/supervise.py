@@ -1,10 +1,10 @@
 """The Snakemake child of `tritex run`: one run per folder, signals passed on, stale locks cleared, failures named.
 
 Snakemake's lock (DIR/.snakemake/locks) outlives a run killed with SIGKILL, and then every later
-run fails. Here the run holds an flock on DIR/.tritex-run.lock, shared with its child, which the
-kernel frees when the last of them dies; a Snakemake lock found while no live process works in
-DIR is stale and is removed with `snakemake --unlock`. The child dies with its parent (Linux
-PR_SET_PDEATHSIG on a guard process that leads the run's process group), so a `kill -9` of
+run fails. Here the run holds an flock on DIR/.tritex-run.lock, shared with its guard process,
+which the kernel frees when the last of them dies; a Snakemake lock found while no live process
+works in DIR is stale and is removed with `snakemake --unlock`. The guard leads the run's process
+group and is signalled when `tritex run` dies (Linux PR_SET_PDEATHSIG), so even a `kill -9` of
 `tritex run` stops Snakemake and its jobs instead of orphaning them.
 """
 
