@@ -174,3 +174,19 @@ def test_bad_settings_are_one_line_before_anything_runs(tmp_path, settings, prob
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and problem in lines[0] and "Traceback" not in proc.stderr, proc.stderr
     assert not (out / "results").exists() and not (out / "tritex-run.yaml").exists()
+
+
+def test_failure_message_reads_only_the_error_block(tmp_path):
+    """What follows an error block in Snakemake's log (the next job's wildcards and log) is not the failed job's."""
+    from tritex.supervise import failure_message
+
+    (tmp_path / ".snakemake" / "log").mkdir(parents=True)
+    (tmp_path / "results" / "logs").mkdir(parents=True)
+    (tmp_path / "results" / "logs" / "bad.log").write_text("loading\ntritex normalize: error: bad.off: 1 vertices have NaN\n")
+    (tmp_path / ".snakemake" / "log" / "run.snakemake.log").write_text(
+        "rule normalize:\n    log: results/logs/good.log\n    wildcards: asset=good\n"
+        "Error in rule normalize:\n    jobid: 5\n    log: results/logs/bad.log (check log file(s) for error details)\n"
+        "[Wed Dec 16 15:57:20 2026]\nrule simplify:\n    log: results/logs/other.log\n    wildcards: asset=other\n")
+    assert failure_message(tmp_path, 1) == (
+        f"the workflow failed (exit 1): job normalize failed, see {tmp_path / 'results/logs/bad.log'} "
+        "(tritex normalize: error: bad.off: 1 vertices have NaN)")

@@ -177,8 +177,8 @@ def failure_message(out_dir: Path, code: int) -> str:
     logs = sorted((out_dir / ".snakemake" / "log").glob("*.snakemake.log"), key=lambda p: p.stat().st_mtime)
     text = logs[-1].read_text(errors="replace") if logs else ""
     failed, job_logs = [], []
-    for block in re.split(r"\n(?=Error in rule )", text)[1:]:
-        rule = re.match(r"Error in rule (\S+?):", block).group(1)
+    for match in re.finditer(r"^Error in rule (\S+?):\n((?:[ \t]+.*\n?)*)", text, re.M):
+        rule, block = match.groups()  # the block: the indented lines under the header, nothing after
         wildcards = re.search(r"^\s+wildcards: (.+)$", block, re.M)
         log = re.search(r"^\s+log: (\S+)", block, re.M)
         job = f"{rule} ({wildcards.group(1)})" if wildcards else rule
