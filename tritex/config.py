@@ -42,7 +42,8 @@ CPU_PRESET: dict[str, dict] = {
     "bake": {"size": 512, "mode": "texture", "gutter": 4, "uv_mode": "auto"},
     "transfer": {"method": "fmap", "compare": [], "align": "auto", "palette": "source"},
     "evaluation": {"size": 256, "inception_weights": "", "clip_weights": "", "ground_truth": {}},
-    "limits": {"max_faces": 1000000, "max_texture_size": 8192, "max_file_mb": 512, "on_exceed": "refuse"},
+    "limits": {"max_faces": 1000000, "max_texture_size": 8192, "max_file_mb": 512, "on_exceed": "refuse",
+               "max_texture_pixels": 67108864, "max_images": 256, "max_instanced_faces": 4000000},
 }
 
 # The paper's sizes (one GPU): only what differs from the cpu preset.
@@ -66,6 +67,12 @@ PAPER_CHANGES: dict[str, dict] = {
 
 
 SECTIONS = ("simplify", "augment", "features", "triplane", "model", "train", "bake", "transfer", "evaluation", "limits")
+
+
+# The schema's `$defs/name` pattern: every name that becomes part of a path (categories, assets,
+# scenes, scene parts). No '/' and never '.' or '..', so no name can lead outside results/.
+NAME = r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}"
+NAME_RULE = "letters, digits, '_', '.' and '-', starting with a letter, digit or '_', at most 128 characters"
 
 
 class ConfigError(ValueError):
@@ -95,6 +102,8 @@ def validate(config: dict, config_name: str = "config.yaml", schema_path: Path =
         raise ConfigError(
             f"{config_name}: unknown key {', '.join(repr(e) for e in extra)}{where} (known keys: {', '.join(known)})"
         )
+    if "propertyNames" in err.schema_path:
+        raise ConfigError(f"{config_name}: key '{key}': name {err.instance!r} is not allowed (names are {NAME_RULE})")
     raise ConfigError(f"{config_name}: key '{key}': {err.message}")
 
 
@@ -203,6 +212,27 @@ def scene_assignments(config: dict) -> dict[str, list[tuple[str, str, str]]]:
     return out
 
 
+def unmatched_scene_globs(config: dict, assignments: dict) -> list[str]:
+    """A warning for every scene glob that matches no mesh node of its glTF/GLB file (header only).
+
+    A warning, not an error: the scene is still stylized for the globs that do match.
+    """
+    from .gltf_header import glob_matches_a_node, mesh_node_names, read_header
+
+    out = []
+    for scene, rules in assignments.items():
+        path = config["scenes"][scene]["file"]
+        header = read_header(path)
+        if not header:
+            continue  # other formats, or a file the scene_plan job will report
+        names = mesh_node_names(header)
+        shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
+        for pattern, _, _ in rules:
+            if not glob_matches_a_node(pattern, names):
+                out.append(f"config.yaml: key 'scenes.{scene}.assign.{pattern}': the glob matches no mesh node of {path} (mesh nodes: {shown or 'none'})")
+    return out
+
+
 def match_assignment(node_name: str, rules) -> tuple[str, str] | None:
     """First (category, source) whose glob matches a scene node name."""
     for pattern, cat, src in rules:
@@ -211,14 +241,41 @@ def match_assignment(node_name: str, rules) -> tuple[str, str] | None:
     return None
 
 
+def _unique_keys_loader():
+    """A SafeLoader that refuses a key twice in one mapping (plain YAML keeps the last silently)."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            seen = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                if not isinstance(key, (str, int, float, bool)):
+                    continue  # SafeLoader itself refuses unhashable keys
+                if key in seen:
+                    raise _DuplicateKey(key, key_node.start_mark.line + 1)
+                seen.add(key)
+            return super().construct_mapping(node, deep)
+
+    return UniqueKeyLoader
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key, line: int):
+        super().__init__(f"line {line}: duplicate key {key!r} (YAML would silently keep only the last one)")
+
+
 def load_yaml(path) -> dict:
+    """A YAML file as a mapping; a missing file, bad YAML or a duplicate key is a one-line ConfigError."""
     import yaml
 
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_unique_keys_loader())
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except _DuplicateKey as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(data, dict):

@@ -58,31 +58,45 @@ class Progress:
         return head if self.total and self.done == self.total else f"{head} waiting"
 
 
+class Follower:
+    """Folds a Snakemake run's output into one progress line on `out`, the full text into `log_path`."""
+
+    def __init__(self, log_path, out=None):
+        self.out = out or sys.stderr
+        self.log_path = Path(log_path)
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self.log = open(self.log_path, "w")
+        self.progress = Progress()
+        self.tty = self.out.isatty()
+        self.tail: deque[str] = deque(maxlen=FAILURE_TAIL)
+
+    def feed(self, line: str) -> None:
+        self.log.write(line)
+        self.tail.append(line)
+        if PASS_THROUGH.match(line):
+            self.out.write(("\r\033[K" if self.tty else "") + line)
+        if self.progress.feed(line):
+            self.out.write(("\r\033[K" if self.tty else "") + self.progress.line() + ("" if self.tty else "\n"))
+        self.out.flush()
+
+    def finish(self, returncode: int) -> None:
+        """Close the log; on failure print its last lines, where Snakemake names the failed rule."""
+        self.log.close()
+        if self.tty:
+            self.out.write("\n")
+        if returncode != 0:
+            self.out.write("".join(self.tail))
+        self.out.write(f"full log: {self.log_path}\n")
+
+
 def follow(cmd: list[str], log_path, env=None, out=None) -> subprocess.CompletedProcess:
     """Run `cmd` (a Snakemake command line) with its output in `log_path` and one progress line on
     `out` (stderr), like `subprocess.run`. On failure the last lines of the log are printed too."""
-    out = out or sys.stderr
-    log_path = Path(log_path)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    progress = Progress()
-    tty = out.isatty()
-    tail: deque[str] = deque(maxlen=FAILURE_TAIL)
-    with open(log_path, "w") as log, subprocess.Popen(
-        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
-    ) as proc:
+    follower = Follower(log_path, out)
+    with subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1) as proc:
         for line in proc.stdout:
-            log.write(line)
-            tail.append(line)
-            if PASS_THROUGH.match(line):
-                out.write(("\r\033[K" if tty else "") + line)
-            if progress.feed(line):
-                out.write(("\r\033[K" if tty else "") + progress.line() + ("" if tty else "\n"))
-            out.flush()
-    if tty:
-        out.write("\n")
-    if proc.returncode != 0:
-        out.write("".join(tail))
-    out.write(f"full log: {log_path}\n")
+            follower.feed(line)
+    follower.finish(proc.returncode)
     return subprocess.CompletedProcess(cmd, proc.returncode)
 
 
