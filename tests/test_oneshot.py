@@ -24,7 +24,7 @@ ENDLESS = TINY | {"train": TINY["train"] | {"steps": 1_000_000, "checkpoint_ever
 
 
 def run_cmd(out: Path, settings: dict, *targets) -> list[str]:
-    return [sys.executable, "-m", "tritex", "run", "--source", str(CLOWNFISH), "--out", str(out), "--method", "nn",
+    return [sys.executable, "-m", "tritex", "run", "--source", str(CLOWNFISH), "--out", str(out), "--method", "network",
             "--settings", json.dumps(settings), "--target", *map(str, targets or [SHARK])]
 
 

@@ -81,8 +81,8 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = "cpu"
         "--configfile", str(config_path), "--profile", "none", "--workflow-profile", "none",
     ]
     targets = [str(p.relative_to(out_dir)) for p in wanted.values()]
-    follower = Follower(out_dir / "results" / "logs" / "tritex-run.log")
     with exclusive_use(out_dir) as lock:
+        follower = Follower(out_dir / "results" / "logs" / "tritex-run.log")  # only once the folder is ours
         unlock_if_stale(out_dir, base)
         code = run_workflow([*base, "--cores", str(cores), "--rerun-incomplete", "--printshellcmds", *extra_args, *targets], lock,
                             follower.feed)
