@@ -9,7 +9,7 @@ import torch
 from tritex import triplane as tp
 from tritex.io import MeshError, load_mesh
 
-SPOT = Path("/work/shared/data/meshes/quadrupeds/spot_cow.glb")
+SPOT = Path(__file__).resolve().parents[1] / "resources" / "meshes" / "quadrupeds" / "spot_cow.glb"
 
 
 def rotation(ax, ay, az):
@@ -22,8 +22,7 @@ def rotation(ax, ay, az):
 
 @pytest.fixture(scope="module")
 def spot():
-    if not SPOT.exists():
-        pytest.skip(f"{SPOT} not available")
+    assert SPOT.exists(), f"test mesh missing from the checkout: {SPOT}"
     mesh = load_mesh(SPOT)
     v = mesh.vertices
     lo, hi = v.min(axis=0), v.max(axis=0)
