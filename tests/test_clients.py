@@ -102,8 +102,8 @@ def test_gallery_in_chromium(run_dir, browser):
     assert "http://" not in page and "https://" not in page  # nothing from the network
     browser.get(index.as_uri())
     viewers = browser.find_elements("css selector", "model-viewer")
-    # scenes: before + after; fish: two rows of source + network result
-    assert len(viewers) == 2 + 2 * 2
+    # scenes: before + after; fish: two rows of source + the fmap result + the network result (compare)
+    assert len(viewers) == 2 + 2 * 3
     assert browser.execute_script("return !!customElements.get('model-viewer')")
 
     # Lazy: the last row is far below the first screen and has not been given its model yet.
@@ -127,9 +127,9 @@ def test_gallery_in_chromium(run_dir, browser):
 
     # Turning one viewer turns the others of its row.
     fish_row = browser.find_elements("css selector", ".row")[1]
-    first, second = fish_row.find_elements("css selector", "model-viewer")
+    first, second, third = fish_row.find_elements("css selector", "model-viewer")
     browser.execute_script("arguments[0].scrollIntoView({block: 'center'})", first)
-    assert _wait_loaded(browser, first) == _wait_loaded(browser, second) == "loaded"
+    assert _wait_loaded(browser, first) == _wait_loaded(browser, second) == _wait_loaded(browser, third) == "loaded"
     orbit = "return arguments[0].getCameraOrbit().theta"
     before = browser.execute_script(orbit, second)
     ActionChains(browser).move_to_element(first).click_and_hold().move_by_offset(120, 0).release().perform()
@@ -137,6 +137,7 @@ def test_gallery_in_chromium(run_dir, browser):
     after = browser.execute_script(orbit, second)
     assert abs(after - before) > 0.2
     assert abs(after - browser.execute_script(orbit, first)) < 1e-3
+    assert abs(browser.execute_script(orbit, third) - after) < 1e-3
 
     # The feature-PCA toggle shows the hidden pictures, and only those.
     pca = fish_row.find_elements("css selector", ".pic-pca")
