@@ -40,6 +40,9 @@ def _normalize(p):
     p.add_argument("--max-faces", type=int, default=1_000_000, help="face cap (limits.max_faces)")
     p.add_argument("--max-texture-size", type=int, default=8192, help="texture side cap in pixels (limits.max_texture_size)")
     p.add_argument("--max-file-mb", type=float, default=512.0, help="file size cap (limits.max_file_mb)")
+    p.add_argument("--max-texture-pixels", type=int, default=8192 * 8192, help="decoded base colour pixels, all textures together (limits.max_texture_pixels)")
+    p.add_argument("--max-images", type=int, default=256, help="images in one glTF file (limits.max_images)")
+    p.add_argument("--max-instanced-faces", type=int, default=4_000_000, help="faces once instances are expanded (limits.max_instanced_faces)")
     p.add_argument("--on-exceed", choices=["refuse", "simplify"], default="refuse",
                    help="over a cap: refuse the asset, or decimate geometry / downsample textures with a warning")
 
@@ -47,7 +50,8 @@ def _normalize(p):
         from .io import Limits, display_path
         from .mesh import normalize_file
 
-        limits = Limits(a.max_faces, a.max_texture_size, a.max_file_mb, a.on_exceed)
+        limits = Limits(a.max_faces, a.max_texture_size, a.max_file_mb, a.on_exceed, a.max_texture_pixels, a.max_images,
+                        a.max_instanced_faces)
         r = normalize_file(a.mesh, a.out, a.transform, a.rotate, a.require_appearance, limits=limits)
         print(f"normalized {display_path(a.mesh)}: {len(r.mesh.vertices)} vertices, {len(r.mesh.faces)} faces -> {display_path(a.out)}")
 
@@ -88,6 +92,21 @@ def _augment(p):
         print(f"augmented {a.mesh} variant {a.index} -> {a.out}")
 
     return run
+
+
+def _settings(text: str) -> dict:
+    """`--settings` as config sections: a JSON object, else a one-line error naming the option."""
+    import json
+
+    from .config import ConfigError
+
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"--settings: not valid JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"--settings: expected a JSON object of config sections, e.g. '{{\"train\": {{\"steps\": 500}}}}', got {text.strip()[:40]!r}")
+    return value
 
 
 def _key_values(items) -> dict:
@@ -173,12 +192,10 @@ def _train(p):
     p.add_argument("--no-augment", action="store_true", help="ablation: no train-time augmentation")
 
     def run(a):
-        import json
-
         from .config import resolve
         from .train import TrainConfig, train
 
-        overrides = json.loads(a.settings)
+        overrides = _settings(a.settings)
         resolved = resolve({"preset": a.preset, **overrides})
         cfg = TrainConfig.from_sections(resolved)
         if a.steps is not None:
@@ -306,11 +323,9 @@ def _run(p):
     p.add_argument("--settings", default="{}", help='JSON of config sections to override, e.g. \'{"train": {"steps": 500}}\'')
 
     def run(a):
-        import json
-
         from .oneshot import run as run_oneshot
 
-        for path in run_oneshot(a.source, a.target, a.out, a.method, a.preset, a.cores, overrides=json.loads(a.settings)):
+        for path in run_oneshot(a.source, a.target, a.out, a.method, a.preset, a.cores, overrides=_settings(a.settings)):
             print(path)
 
     return run
@@ -332,25 +347,34 @@ def _sheet(p):
     return run
 
 
-@command("gallery", "static HTML gallery (index.html) of the report pictures; opens without a server")
+@command("gallery", "HTML gallery (index.html): 3D viewers of every result and the report pictures; opens from disk")
 def _gallery(p):
     p.add_argument("out_dir")
-    p.add_argument("--layout", required=True, help="JSON list of sections: {title, text, images: [{path, caption}]}")
+    p.add_argument("--layout", required=True, help="JSON list of sections: {title, text, rows: [{label, pair, models, pictures}], images: [{path, caption}]}")
     p.add_argument("--metrics", help="metrics CSV to show as a table")
     p.add_argument("--summary", help="summary CSV (category averages) to show as a table")
+    p.add_argument("--scores", help="metrics CSV whose rows are shown beside each pair's viewers")
+    p.add_argument("--standalone", help="also write the whole gallery as this one HTML file (for snakemake --report)")
 
     def run(a):
         import csv
         import json
 
         from .report import build_gallery
+        from .viewer import standalone_page
+
+        def read_csv(path):
+            with open(path, newline="") as fh:
+                return list(csv.DictReader(fh))
 
         sections = json.loads(a.layout)
         for title, path in (("Metrics summary", a.summary), ("Metrics per pair", a.metrics)):
             if path:
-                with open(path, newline="") as fh:
-                    sections.append({"title": title, "table": list(csv.DictReader(fh))})
-        print(f"gallery -> {build_gallery(a.out_dir, sections)}")
+                sections.append({"title": title, "table": read_csv(path)})
+        index = build_gallery(a.out_dir, sections, metrics=read_csv(a.scores) if a.scores else None)
+        print(f"gallery -> {index}")
+        if a.standalone:
+            print(f"gallery -> {standalone_page(index, a.standalone)}")
 
     return run
 
