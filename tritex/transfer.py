@@ -244,7 +244,7 @@ def correspondence(source: FeatureFile, target: FeatureFile, source_path="<sourc
     if tgt_spec.shells > 1:
         dense.warnings.append(
             f"the target has {tgt_spec.shells} separate pieces; the map covers the largest "
-            f"({100 * tgt_spec.coverage:.0f}% of the area), the others take the nearest source point after alignment")
+            f"({100 * tgt_spec.coverage:.0f}% of the area), the others take the nn colour on the target aligned to the source")
     for w in dense.warnings:
         _warn(f"{target_path}: {w}")
     return dense
