@@ -423,9 +423,7 @@ def transfer_one(
             _warn(f"{features_h5}: no correspondence to align with (needs the source's feature file and both spectra); "
                   "transferring in the target's own frame")
         else:
-            fcfg = feature_config_from_model(model, str(model.device)) if model is not None else \
-                feature_config_from_settings(source.features.attrs, source.path, "cpu")
-            features, transform = aligned_target(features, dense, fcfg)
+            features, transform = aligned_target(features, dense, feature_config_for(model, source))
     field = colour_field(model, features, method, palette, source, dense, features_h5)
     baked = bake(mesh, in_source_frame(field, transform), settings)
     export_glb(baked, out_glb, to_original)
@@ -448,6 +446,13 @@ def feature_config_from_model(model: LoadedModel, device: str) -> FeatureConfig:
     return feature_config_from_settings(model.checkpoint.get("features") or {}, model.path, device)
 
 
+def feature_config_for(model: LoadedModel | None, source: SourceAsset | None) -> FeatureConfig:
+    """How targets are described: as the model was trained, else as the source's feature file was made."""
+    if model is not None:
+        return feature_config_from_model(model, str(model.device))
+    return feature_config_from_settings(source.features.attrs, source.path, "cpu")
+
+
 def prepare_raw(target, folder: Path, faces: int, fcfg: FeatureConfig) -> tuple[Path, Path, Path]:
     """normalize, simplify and features of a raw target into `folder`: (normalized GLB, features, frame JSON)."""
     from .mesh import normalize_file, simplify_file
@@ -465,8 +470,7 @@ def transfer_raw(model: LoadedModel | None, target, out_glb, method: str = "netw
 
     preset = model.checkpoint.get("preset", preset) if model is not None else preset
     faces = resolve({"preset": preset})["simplify"]["faces"]
-    fcfg = feature_config_from_model(model, str(model.device)) if model is not None else \
-        feature_config_from_settings(source.features.attrs, source.path, "cpu")
+    fcfg = feature_config_for(model, source)
     with tempfile.TemporaryDirectory(prefix="tritex-transfer-") as tmp:
         prepared = prepare_raw(target, Path(tmp), faces, fcfg)
         return transfer_one(model, *prepared, out_glb, method, settings, palette, source, align)
