@@ -6,6 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+# Skips other than the allowed ones (tests/allowed_skips.py) fail the run when CI=true.
+from allowed_skips import pytest_configure, pytest_sessionfinish, pytest_terminal_summary  # noqa: F401
+
 REPO = Path(__file__).resolve().parents[1]
 MESHES = REPO / "resources" / "meshes"
 DEMO = REPO / "resources" / "demo"

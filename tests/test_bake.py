@@ -343,8 +343,8 @@ def test_khronos_validator_finds_no_errors(tmp_path):
     export_glb(bake_vertex_colors(sheet, smooth_field), tmp_path / "vc.glb")
     try:
         reports = [validate_gltf(tmp_path / name) for name in ("tex.glb", "vc.glb")]
-    except ValidatorMissing as exc:
-        pytest.skip(str(exc))
+    except ValidatorMissing as exc:  # scripts/setup.sh installs it: missing is a broken setup, not a skip
+        pytest.fail(f"{exc} (scripts/setup.sh installs it)")
     for report in reports:
         assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
         assert report["info"]["version"] == "2.0"

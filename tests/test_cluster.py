@@ -29,8 +29,9 @@ import yaml
 from conftest import DEMO, REPO, run_snakemake, tool_env
 from tritex.io import load_mesh
 
-pytest.importorskip("snakemake_executor_plugin_slurm")
-pytest.importorskip("snakemake_executor_plugin_cluster_generic")
+# Installed by scripts/setup.sh (the `cluster` extra): missing, collection fails here instead of skipping.
+import snakemake_executor_plugin_cluster_generic  # noqa: E402,F401
+import snakemake_executor_plugin_slurm  # noqa: E402,F401
 
 SLURM_PROFILE = REPO / "profiles" / "slurm"
 slow = pytest.mark.slow

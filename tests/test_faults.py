@@ -304,7 +304,7 @@ def test_snakemake_killed_mid_job_marks_output_incomplete_and_rerun_rebuilds(tmp
 
 @pytest.fixture
 def tmpfs(tmp_path):
-    """Mount small tmpfs file systems (root only, else skip); unmounted afterwards.
+    """Mount small tmpfs file systems (needs root, as .ci/run has; else the test fails); unmounted afterwards.
 
     Yields `mount(size, read_only=False, prepare=())`: `prepare` folders are made before a read-only remount.
     """
@@ -315,7 +315,7 @@ def tmpfs(tmp_path):
         point.mkdir()
         proc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(point)], capture_output=True, text=True)
         if proc.returncode != 0:
-            pytest.skip(f"cannot mount a tmpfs here ({proc.stderr.strip()})")
+            pytest.fail(f"cannot mount a tmpfs here ({proc.stderr.strip()}): these tests need root (as .ci/run runs)")
         mounted.append(point)
         for rel in prepare:
             (point / rel).mkdir(parents=True)

@@ -74,7 +74,7 @@ def test_srgb_transfer_known_values_and_round_trip():
 
 
 def test_srgb_transfer_torch_matches_numpy_and_has_finite_gradient():
-    torch = pytest.importorskip("torch")
+    import torch
     x = np.linspace(0, 1, 257)
     t = torch.tensor(x, requires_grad=True)
     np.testing.assert_allclose(linear_to_srgb(t).detach().numpy(), linear_to_srgb(x), atol=1e-12)

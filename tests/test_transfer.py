@@ -71,8 +71,8 @@ def test_frame_round_trip_restores_original_vertices(model, tmp_path, mode):
         assert np.allclose(result.vertices, original, atol=1e-4)
     try:
         report = validate_gltf(out)
-    except ValidatorMissing:
-        pytest.skip("Khronos glTF validator not installed (tools/gltf-validate: npm ci)")
+    except ValidatorMissing as exc:  # scripts/setup.sh installs it: missing is a broken setup, not a skip
+        pytest.fail(f"{exc} (scripts/setup.sh installs it)")
     assert report["issues"]["numErrors"] == 0
 
 
