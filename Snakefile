@@ -30,6 +30,7 @@ include: "workflow/rules/eval.smk"
 # Cheap aggregation jobs run on the submit host under cluster executors.
 localrules:
     all,
+    triplanes,
     evaluate,
     gallery,
 
@@ -38,3 +39,10 @@ rule all:
     default_target: True
     input:
         all_outputs(),
+
+
+# Inspection only, not part of `all`: `snakemake --cores 2 triplanes` writes results/triplanes/{asset}.h5,
+# the triplane each asset projects to (what the network sees), for looking at; no rule reads them.
+rule triplanes:
+    input:
+        triplane_outputs(),

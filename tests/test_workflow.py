@@ -68,7 +68,8 @@ def test_end_to_end_then_config_edits(tmp_path):
         mesh = trimesh.load(res / "normalized" / f"{name}.glb", force="mesh")
         assert abs(np.ptp(mesh.vertices, axis=0).max() - 1) < 1e-5
         assert len(load_mesh(res / "simplified" / f"{name}.glb").faces) <= 400
-        assert (res / "features" / f"{name}.h5").exists() and (res / "triplanes" / f"{name}.h5").exists()
+        assert (res / "features" / f"{name}.h5").exists()
+        assert not (res / "triplanes").exists()  # inspection only: the `triplanes` target, not `all`
         assert (res / "logs" / "normalize" / f"{name}.log").exists()
         assert (res / "benchmarks" / "normalize" / f"{name}.tsv").exists()
     assert (res / "features" / "augmented" / "clownfish" / "0.h5").exists()
@@ -98,6 +99,12 @@ def test_end_to_end_then_config_edits(tmp_path):
 
     # A second run has nothing to do.
     assert "Nothing to be done" in (lambda p: p.stdout + p.stderr)(run_snakemake(work, "-n", "--cores", "2", *cfg))
+
+    # The inspection-only triplanes are their own target: it runs only triplane jobs.
+    jobs = planned_jobs(run_snakemake(work, "-n", "--cores", "2", "triplanes", *cfg))
+    assert set(jobs) == {"triplane", "triplanes"} and jobs["triplane"] >= 2, jobs
+    run_snakemake(work, "--cores", "2", "triplanes", *cfg)
+    assert all((res / "triplanes" / f"{name}.h5").exists() for name in ("clownfish", "shark"))
 
     # Adding a target plans only that target's chain: no retraining, nothing recomputed for shark.
     config["categories"]["fish"]["targets"]["pig"] = "meshes/pig.glb"

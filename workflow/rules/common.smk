@@ -247,9 +247,13 @@ def prepared_meshes():
 
 def feature_outputs():
     out = expand("results/features/{asset}.h5", asset=ASSETS)
-    out += expand("results/triplanes/{asset}.h5", asset=ASSETS)
     out += expand("results/report/features/{asset}.png", asset=ASSETS)
     return out
+
+
+def triplane_outputs():
+    """Per-asset triplanes for inspection only (no rule reads them): the `triplanes` target, not in `all`."""
+    return expand("results/triplanes/{asset}.h5", asset=ASSETS)
 
 
 def model_outputs():
