@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir)))
-from tritex import __version__ as TRITEX_VERSION
+from tritex.codeversion import code_versions
 from tritex.config import NAME, ConfigError, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
 
 try:
@@ -24,6 +24,10 @@ try:
         print(f"warning: {_message}", file=sys.stderr)
 except ConfigError as exc:
     raise WorkflowError(str(exc)) from None
+
+# Each rule's `version` param: a hash of the code its `tritex` subcommand runs (tritex/codeversion.py),
+# so a code change reruns exactly the jobs whose outputs it can alter (Snakemake's params trigger).
+CODE_VERSION = code_versions(Path(workflow.basedir) / "tritex")
 
 SOURCES = sorted(a for a, s in ASSETS.items() if "source" in s.roles)
 AUGMENT_COUNT = CFG["augment"]["count"]

@@ -11,7 +11,7 @@ rule evaluate_pair:
         weights=EVAL_WEIGHT_ARGS,
         size=CFG["evaluation"]["size"],
         method=lambda wildcards: wildcards.get("method", METHOD),
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["evaluate-pair"],
     log:
         "results/logs/evaluate_pair/{category}/{source}/{target}.log",
     benchmark:
@@ -45,7 +45,7 @@ rule evaluate:
         summary="results/eval/summary.csv",
         markdown="results/eval/summary.md",
     params:
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["evaluate"],
     log:
         "results/logs/evaluate.log",
     benchmark:

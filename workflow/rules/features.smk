@@ -8,7 +8,7 @@ rule features:
         "results/features/{asset}.h5",
     params:
         args=FEATURE_ARGS,
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["features"],
     log:
         "results/logs/features/{asset}.log",
     benchmark:
@@ -46,7 +46,7 @@ rule feature_picture:
             labels={"asset": "{asset}"},
         ),
     params:
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["feature-picture"],
     log:
         "results/logs/feature_picture/{asset}.log",
     benchmark:
@@ -70,7 +70,7 @@ rule triplane:
         resolution=CFG["triplane"]["resolution"],
         dims=CFG["features"]["dims"],
         pe=CFG["triplane"]["pe_frequencies"],
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["triplane"],
     log:
         "results/logs/triplane/{asset}.log",
     benchmark:

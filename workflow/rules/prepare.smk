@@ -28,7 +28,7 @@ rule normalize:
         rotation=asset_rotation,
         source_flag=asset_is_source,
         limits=LIMIT_ARGS,
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["normalize"],
     log:
         "results/logs/normalize/{asset}.log",
     benchmark:
@@ -51,7 +51,7 @@ rule simplify:
         "results/simplified/{asset}.glb",
     params:
         faces=CFG["simplify"]["faces"],
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["simplify"],
     log:
         "results/logs/simplify/{asset}.log",
     benchmark:
@@ -77,7 +77,7 @@ rule augment:
         scale=" ".join(map(str, CFG["augment"]["scale"])),
         rotation=CFG["augment"]["rotation_deg"],
         anisotropic="--anisotropic" if CFG["augment"]["anisotropic"] else "",
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["augment"],
     log:
         "results/logs/augment/{source}/{k}.log",
     benchmark:

@@ -10,7 +10,7 @@ checkpoint scene_plan:
         "results/scenes/{scene}/plan.json",
     params:
         assign=scene_assign_json,
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["scene-plan"],
     log:
         "results/logs/scene_plan/{scene}.log",
     benchmark:
@@ -33,7 +33,7 @@ rule scene_extract:
     output:
         "results/scenes/{scene}/parts/{part}/raw.glb",
     params:
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["scene-extract"],
     log:
         "results/logs/scene_extract/{scene}/{part}.log",
     benchmark:
@@ -57,7 +57,7 @@ use rule normalize as scene_normalize with:
     params:
         rotation="0 0 0",
         source_flag="",
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["normalize"],
     log:
         "results/logs/scene_normalize/{scene}/{part}.log",
     benchmark:
@@ -105,7 +105,7 @@ rule scene_assemble:
     output:
         "results/scenes/{scene}.glb",
     params:
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["scene-assemble"],
     log:
         "results/logs/scene_assemble/{scene}.log",
     benchmark:
@@ -126,7 +126,7 @@ rule scene_picture:
     output:
         report("results/report/scenes/{scene}.png", caption="../report/scene.rst", category="Scenes", labels={"scene": "{scene}"}),
     params:
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["scene-picture"],
     log:
         "results/logs/scene_picture/{scene}.log",
     benchmark:

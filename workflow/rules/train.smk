@@ -24,7 +24,7 @@ rule train:
     params:
         preset=CFG["preset"] if "preset" in CFG else "cpu",
         settings=TRAIN_SETTINGS,
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["train"],
     log:
         "results/logs/train/{category}/{source}.log",
     benchmark:

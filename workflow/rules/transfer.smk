@@ -8,7 +8,7 @@ rule correspond:
     output:
         "results/maps/{category}/{source}/{target}.h5",
     params:
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["correspond"],
     log:
         "results/logs/correspond/{category}/{source}/{target}.log",
     benchmark:
@@ -39,7 +39,7 @@ rule map_picture:
             labels={"source": "{source}", "target": "{target}"},
         ),
     params:
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["map-picture"],
     log:
         "results/logs/map_picture/{category}/{source}/{target}.log",
     benchmark:
@@ -69,7 +69,7 @@ rule transfer:
         source=transfer_source,
         args=transfer_args,
         bake=BAKE_ARGS,
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["transfer"],
     log:
         "results/logs/transfer/{category}/{source}/{target}.log",
     benchmark:
@@ -105,7 +105,7 @@ rule asset_sheet:
     output:
         "results/report/sheets/{asset}.png",
     params:
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["sheet"],
     log:
         "results/logs/asset_sheet/{asset}.log",
     benchmark:
@@ -164,7 +164,7 @@ rule gallery:
     params:
         layout=GALLERY_LAYOUT,
         scores="--scores results/eval/metrics.csv" if TRANSFERS else "",
-        version=TRITEX_VERSION,
+        version=CODE_VERSION["gallery"],
     log:
         "results/logs/gallery.log",
     benchmark:

@@ -1,0 +1,71 @@
+"""Rule versions follow the code: tritex/codeversion.py hashes what each subcommand runs."""
+
+import re
+import shutil
+import time
+
+from conftest import REPO
+from tritex.codeversion import code_versions
+
+
+def package_copy(tmp_path):
+    root = tmp_path / "tritex"
+    shutil.copytree(REPO / "tritex", root, ignore=shutil.ignore_patterns("__pycache__"))
+    return root
+
+
+def test_a_module_change_changes_the_rules_that_reach_it_and_no_other(tmp_path):
+    root = package_copy(tmp_path)
+    before = code_versions(root)
+    assert before == code_versions(REPO / "tritex")  # the copy hashes like the original: paths are relative
+    with open(root / "bake.py", "a") as fh:
+        fh.write("\n# a change\n")
+    after = code_versions(root)
+    changed = {name for name in before if before[name] != after[name]}
+    assert {"transfer", "correspond", "sheet", "gallery"} <= changed  # transfer.py imports bake
+    assert not changed & {"normalize", "simplify", "augment", "scene-plan", "features", "evaluate"}, changed
+
+
+def test_a_subcommand_change_changes_only_its_rule(tmp_path):
+    root = package_copy(tmp_path)
+    before = code_versions(root)
+    cli = (root / "cli.py").read_text()
+    line = "from .mesh import simplify_file\n"
+    assert cli.count(line) == 1
+    (root / "cli.py").write_text(cli.replace(line, line.replace("\n", "  # changed\n")))
+    after = code_versions(root)
+    assert {name for name in before if before[name] != after[name]} == {"simplify"}
+
+
+def test_a_data_file_a_module_names_counts(tmp_path):
+    root = package_copy(tmp_path)
+    before = code_versions(root)
+    with open(root / "gallery.js", "a") as fh:
+        fh.write("\n// a change\n")
+    after = code_versions(root)
+    assert before["gallery"] != after["gallery"] and before["normalize"] == after["normalize"]
+
+
+def test_hashing_is_cheap():
+    start = time.perf_counter()
+    code_versions()
+    assert time.perf_counter() - start < 1.0  # computed at DAG build time and in every job
+
+
+def test_every_rule_versions_the_subcommand_it_runs():
+    """Each rule (or `use rule`) that sets `version` names the subcommand its own or its parent's shell runs."""
+    versions = code_versions()
+    shells, checked = {}, 0
+    for smk in sorted((REPO / "workflow" / "rules").glob("*.smk")):
+        for block in re.split(r"(?m)^(?=(?:rule|checkpoint|use rule) )", smk.read_text()):
+            own = re.match(r"(?:rule|checkpoint) (\w+):", block)
+            parent = re.match(r"use rule (\w+) as", block)
+            shell = re.search(r'"tritex ([a-z-]+) ', block)
+            if own and shell:
+                shells[own.group(1)] = shell.group(1)
+            for named in re.findall(r'version=CODE_VERSION\["([a-z-]+)"\]', block):
+                want = shell.group(1) if shell else shells[parent.group(1)]
+                assert named == want and named in versions, (smk.name, block[:60])
+                checked += 1
+            assert "version=TRITEX_VERSION" not in block
+    assert checked >= 19
