@@ -63,8 +63,12 @@ def slug(variant: str) -> str:
 
 def train_variant(work: Path, source: str, variant: str, flags, with_variants: bool, count: int, settings: str,
                   steps: int, threads: int) -> tuple[Path, dict]:
-    """One `tritex train` run on the workflow's prepared inputs (cached by variant and steps)."""
-    model = work / "ablation" / slug(variant) / f"{source}_s{steps}.pt"
+    """One `tritex train` run on the workflow's prepared inputs (cached under the key of the training code
+    and every setting of the run)."""
+    key = common.cache_key({"source": source, "variant": variant, "flags": list(flags), "with_variants": with_variants,
+                            "count": count, "settings": settings, "steps": steps},
+                           common.TRAIN_MODULES + common.PREPARE_MODULES + ["tritex.cli"])
+    model = work / "ablation" / slug(variant) / f"{source}_s{steps}_{key}.pt"
     if model.exists():
         return model, {"seconds": float("nan"), "peak_rss_mb": float("nan")}
     r = work / "results"

@@ -61,9 +61,10 @@ COLUMNS = ("psnr", "sharpness", "hist_to_source")
 
 
 def prepare(raw, folder: Path, fcfg, faces: int):
-    """The workflow's per-asset chain into `folder` (cached): (normalized GLB, features, frame JSON)."""
+    """The workflow's per-asset chain into `folder`/<cache key>: (normalized GLB, features, frame JSON)."""
     from tritex.transfer import prepare_raw
 
+    folder = folder / common.cache_key({"raw": common.repo_rel(raw), "faces": faces, "features": repr(fcfg)}, ["tritex.transfer"])
     done = (folder / "normalized.glb", folder / "features.h5", folder / "frame.json")
     if all(p.exists() for p in done):
         return done
@@ -71,20 +72,10 @@ def prepare(raw, folder: Path, fcfg, faces: int):
     return prepare_raw(raw, folder, faces, fcfg)
 
 
-# The modules that make the scores: the methods, the features they read, the deformations and the scoring.
-SCORED_CODE = ("correspond.py", "transfer.py", "features/*.py", "deform.py", "evaluate.py", "metrics.py", "render.py",
-               "bake.py")
-
-
-def code_hash() -> str:
-    """Hash of the code that makes the scores: cached scores are reused only for it."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    for pattern in SCORED_CODE:
-        for path in sorted((common.REPO / "tritex").glob(pattern)):
-            digest.update(path.read_bytes())
-    return digest.hexdigest()[:16]
+# The modules that make the scores: the methods, the features they read, the deformations and the scoring
+# (with everything they import), and this script.
+SCORED_MODULES = ["tritex.correspond", "tritex.transfer", "tritex.deform", "tritex.evaluate", "tritex.metrics",
+                  "tritex.render", "tritex.bake", "benchmarks/bench_correspondence.py"]
 
 
 def nearest_point(source_mesh, samples: int = 200000):
@@ -144,7 +135,8 @@ def main(argv=None):
     faces = resolved["simplify"]["faces"]
     settings = BakeSettings.from_section(resolved["bake"])
     rows, timings, missing = [], [], []
-    key = code_hash()
+    key = common.cache_key({"size": size, "bake": resolved["bake"], "faces": faces, "features": repr(fcfg), "rotate": ROTATE},
+                           SCORED_MODULES)
     for name in names:
         category, rel = TEXTURED[name]
         gt_dir = work / "gt" / name

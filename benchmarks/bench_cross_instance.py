@@ -53,8 +53,12 @@ def main(argv=None):
     settings = BakeSettings.from_section(resolved["bake"])
     size = 128 if a.quick else 192
 
+    prepared_key = common.cache_key({"faces": resolved["simplify"]["faces"], "features": repr(fcfg), "rotation": ROTATION},
+                                    common.PREPARE_MODULES)
+    model_key = common.cache_key({"steps": steps, "preset": "cpu", "prepared": prepared_key}, common.TRAIN_MODULES)
+
     def prepare(name):
-        d = work / name
+        d = work / name / prepared_key
         if not (d / "f.h5").exists():
             d.mkdir(parents=True, exist_ok=True)
             normalize_file(common.mesh_file(FILES[name]), d / "n.glb", d / "n.json", ROTATION.get(name, (0.0, 0.0, 0.0)),
@@ -66,7 +70,7 @@ def main(argv=None):
     for src_name, targets in PAIRS.items():
         src = prepare(src_name)
         source = SourceAsset.load(src[0], src[1])
-        model_path = work / src_name / f"model_{steps}.pt"
+        model_path = work / src_name / f"model_{steps}_{model_key}.pt"
         if not model_path.exists():
             cfg = TrainConfig.from_sections(resolved)
             cfg.steps, cfg.checkpoint_every = steps, steps

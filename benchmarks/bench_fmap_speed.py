@@ -40,11 +40,12 @@ def main(argv=None):
 
     sizes = a.sizes or ([2000, 5000] if a.quick else [5000, 20000, 80000])
     out = Path(a.out)
-    work = out / "work" / "fmap_speed"
-    work.mkdir(parents=True, exist_ok=True)
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
     budget = resolved["simplify"]["faces"]
+    key = common.cache_key({"faces": budget, "features": repr(fcfg)}, ["tritex.transfer", "tritex.deform", "benchmarks/common.py"])
+    work = out / "work" / "fmap_speed" / key
+    work.mkdir(parents=True, exist_ok=True)
     settings = BakeSettings.from_section(resolved["bake"])
     source_files = prepare_raw(common.mesh_file("fish/blub.glb"), work, budget, fcfg) if not (work / "features.h5").exists() \
         else (work / "normalized.glb", work / "features.h5", work / "frame.json")

@@ -61,7 +61,7 @@ def bench_sizes(work: Path, sizes: list[int], model_path: Path) -> list[dict]:
     blub = common.load_mesh(common.mesh_file("fish/blub.glb"))
     raws = {}
     for n in sizes:
-        raws[n] = work / f"size_{n}" / "raw.glb"
+        raws[n] = work / f"size_{n}" / common.cache_key({"mesh": "fish/blub.glb", "faces": n}, ["tritex.mesh", "benchmarks/common.py"]) / "raw.glb"
         raws[n].parent.mkdir(parents=True, exist_ok=True)
         if not raws[n].exists():
             common.save_glb(common.at_face_count(blub, n), raws[n])

@@ -40,7 +40,8 @@ import common  # noqa: E402
 def make_target(work: Path) -> Path:
     from tritex.deform import smooth_warp, subdivide_sliding
 
-    path = work / "target_raw.glb"
+    path = work / common.cache_key({"mesh": "quadrupeds/spot_cow.glb", "amplitude": 0.03, "seed": 1}, ["tritex.deform"]) / "target_raw.glb"
+    path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists():
         spot = common.load_mesh(common.mesh_file("quadrupeds/spot_cow.glb"))
         common.save_glb(smooth_warp(subdivide_sliding(spot), amplitude=0.03, seed=1).bare(), path)

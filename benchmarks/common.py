@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import os
@@ -321,11 +322,38 @@ def save_meshes(items: list[tuple[str, Mesh]], folder: Path) -> dict[str, str]:
 
 
 # ---------------------------------------------------------------------------------------------
+# cache keys: every cache under results/bench/work lives under the key of the code and settings that made it
+
+# What trains a model from prepared files, and what prepares them (normalize, simplify, features).
+TRAIN_MODULES = ["tritex.train", "tritex.config"]
+PREPARE_MODULES = ["tritex.mesh", "tritex.features"]
+
+
+def cache_key(settings: dict, modules: list[str]) -> str:
+    """16 hex digits: the settings as canonical JSON, and the source of `modules`: `tritex.*` modules with
+    everything they import (tritex/codeversion.py, as the workflow's rule versions), or repo-relative files
+    (`benchmarks/common.py`). A cache stored under its key is reused only by the same code and settings."""
+    from tritex.codeversion import modules_digest
+
+    h = hashlib.sha256(json.dumps(settings, sort_keys=True, separators=(",", ":"), default=str).encode())
+    h.update(modules_digest([m for m in modules if m.startswith("tritex")], REPO / "tritex").encode())
+    for rel in sorted(m for m in modules if not m.startswith("tritex")):
+        h.update(rel.encode() + b"\0" + (REPO / rel).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def repo_rel(path) -> str:
+    """A path as a cache setting: relative to the repository where it lies inside it."""
+    path = Path(path).resolve()
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
+# ---------------------------------------------------------------------------------------------
 # a tiny trained model, for timing inference (its quality is irrelevant)
 
 
 def tiny_model(work: Path, source_path, steps: int, view_bank: int = 12, threads: int = 2) -> Path:
-    """Train a cpu-preset model on one source for a few steps (cached in work/model.pt).
+    """Train a cpu-preset model on one source for a few steps (cached in work/<cache key>/model.pt).
 
     Uses the package's own path: normalize, simplify, geometric features, `tritex.train.train`
     without augmented variants, so the checkpoint is the same kind the workflow writes."""
@@ -334,7 +362,8 @@ def tiny_model(work: Path, source_path, steps: int, view_bank: int = 12, threads
     from tritex.mesh import normalize_file, simplify_file
     from tritex.train import TrainConfig, train
 
-    work = Path(work)
+    settings = {"source": repo_rel(source_path), "steps": steps, "view_bank": view_bank, "preset": "cpu"}
+    work = Path(work) / cache_key(settings, TRAIN_MODULES + PREPARE_MODULES)
     model = work / "model.pt"
     if model.exists():
         return model
@@ -384,16 +413,18 @@ def gt_benchmark(work: Path, quick: bool, deformations=None, sources=None) -> tu
             if sources and name not in sources:
                 continue
             src = str(mesh_file(rel))
-            manifest = work / "gt" / name / "manifest.json"
-            if manifest.exists() and {r["deformation"] for r in json.loads(manifest.read_text())} == set(deformations):
+            spec = {"meshes": {name: src}, "deformations": deformations, "seed": 0}
+            folder = work / "gt" / name / cache_key(spec | {"meshes": {name: repo_rel(src)}}, ["tritex.deform"])
+            manifest = folder / "manifest.json"
+            if manifest.exists():
                 rows = json.loads(manifest.read_text())
             else:
-                rows = make_benchmark({"meshes": {name: src}, "deformations": deformations, "seed": 0}, work / "gt" / name)
+                rows = make_benchmark(spec, folder)
             targets = {}
             for r in rows:
                 target = f"{name}_{r['deformation']}"
-                targets[target] = str(work / "gt" / name / r["bare"])
-                gt[target] = str(work / "gt" / name / r["gt"])
+                targets[target] = str(folder / r["bare"])
+                gt[target] = str(folder / r["gt"])
                 pairs.append({"category": category, "wf_category": name, "source": name, "target": target,
                               "gt": gt[target], "bare": targets[target]})
             categories[name] = {"sources": {name: src}, "targets": targets}

@@ -124,15 +124,24 @@ def _commands(cli_text: str) -> dict[str, str]:
     return out
 
 
+def _hash_closure(pkg: _Package, modules: set[str], h) -> None:
+    for path in sorted(pkg.closure(modules | {NAME})):
+        h.update(str(path.relative_to(pkg.root)).encode() + b"\0" + pkg.digest(path))
+
+
 def code_versions(root: Path | str | None = None) -> dict[str, str]:
     """Subcommand name -> a 16-hex-digit hash of the code its output depends on (see the module doc)."""
     pkg = _Package(Path(root) if root else PACKAGE)
-    init = pkg.digest(pkg.root / "__init__.py")
     out = {}
     for name, source in _commands(pkg.text(pkg.root / "cli.py")).items():
-        modules = _imports(source, f"{NAME}.cli", False) | {NAME}  # cli.py itself enters only as this function
-        h = hashlib.sha256(init + source.encode())
-        for path in sorted(pkg.closure(modules)):
-            h.update(str(path.relative_to(pkg.root)).encode() + b"\0" + pkg.digest(path))
+        h = hashlib.sha256(source.encode())  # cli.py itself enters only as this function's source
+        _hash_closure(pkg, _imports(source, f"{NAME}.cli", False), h)
         out[name] = h.hexdigest()[:16]
     return out
+
+
+def modules_digest(modules, root: Path | str | None = None) -> str:
+    """Hash of the given `tritex.*` modules and everything they import, as for a subcommand."""
+    h = hashlib.sha256()
+    _hash_closure(_Package(Path(root) if root else PACKAGE), set(modules), h)
+    return h.hexdigest()
