@@ -154,7 +154,7 @@ def main(argv=None):
     common.plot_bars(out / "ablation.png", [r["variant"] for r in overall], {"PSNR (dB)": [r["psnr"] for r in overall]},
                      "PSNR (dB), mean of categories", "Ablation: PSNR per variant")
     md.append("![ablation PSNR](ablation.png)\n")
-    common.write_report(out, "ablation", "\n".join(md), {"": summary, "pairs": rows, "train": train_rows})
+    common.write_report(out, "ablation", "\n".join(md), {"": summary, "pairs": rows, "train": train_rows}, quick=a.quick)
 
 
 if __name__ == "__main__":

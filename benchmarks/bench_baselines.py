@@ -155,7 +155,7 @@ def main(argv=None):
     md.append(f"Network against NN in feature space (the paper's required comparison): PSNR {network['psnr']:.2f} vs "
               f"{nn['psnr']:.2f} dB, sharpness {network['sharpness']:.3f} vs {nn['sharpness']:.3f}, "
               f"ΔE {network['delta_e']:.2f} vs {nn['delta_e']:.2f}.\n")
-    common.write_report(out, "baselines", "\n".join(md), {"": summary, "pairs": rows})
+    common.write_report(out, "baselines", "\n".join(md), {"": summary, "pairs": rows}, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -251,7 +251,8 @@ def main(argv=None):
         + common.table(time_rows, digits=digits),
         "## Machine\n\n" + common.machine_markdown(),
     ])
-    common.write_report(out, "correspondence", markdown, {"": summary, "pairs": common.fmt_rows(rows, digits)})
+    common.write_report(out, "correspondence", markdown, {"": summary, "pairs": common.fmt_rows(rows, digits)},
+                        values={"not_measured": missing}, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -97,7 +97,7 @@ def main(argv=None):
             print(f"sheet {src_name} -> {tgt_name}", flush=True)
     markdown = "\n\n".join(["# Cross-instance contact sheets", f"Network: {steps} steps on the source alone.",
                             common.table(timings, digits={"seconds": 1}), "## Machine\n\n" + common.machine_markdown()])
-    common.write_report(a.out, "cross_instance", markdown, {"": common.fmt_rows(timings, {"seconds": 2})})
+    common.write_report(a.out, "cross_instance", markdown, {"": common.fmt_rows(timings, {"seconds": 2})}, quick=a.quick)
 
 
 if __name__ == "__main__":

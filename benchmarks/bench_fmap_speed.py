@@ -94,7 +94,7 @@ def main(argv=None):
         common.table(rows, columns, digits),
         "## Machine\n\n" + common.machine_markdown(),
     ])
-    common.write_report(out, "fmap_speed", markdown, {"": common.fmt_rows(rows, digits)})
+    common.write_report(out, "fmap_speed", markdown, {"": common.fmt_rows(rows, digits)}, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -187,7 +187,7 @@ def main(argv=None):
             md.append(f"Largest batch run: {ran[-1]['targets']} targets in {ran[-1]['wall_s']:.0f} s "
                       f"({ran[-1]['wall_per_target_s']:.1f} s per target on 2 cores).\n")
         csvs["assets"], csvs["rules"] = asset_rows, rule_rows
-    common.write_report(out, "scaling", "\n".join(md), csvs)
+    common.write_report(out, "scaling", "\n".join(md), csvs, quick=a.quick)
 
 
 if __name__ == "__main__":

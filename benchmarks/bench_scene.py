@@ -129,7 +129,7 @@ def main(argv=None):
                      {"sum s": [r["sum_s"] for r in rules]}, "seconds (sum over jobs)",
                      f"Scene of {count} assets: job time per rule (wall {wall:.0f} s)")
     md.append("![time per rule](scene.png)\n")
-    common.write_report(out, "scene", "\n".join(md), {"": per_rule + [{"rule": "WALL", "sum_s": wall}], "jobs": jobs})
+    common.write_report(out, "scene", "\n".join(md), {"": per_rule + [{"rule": "WALL", "sum_s": wall}], "jobs": jobs}, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,8 @@ from tritex.io import Mesh, load_mesh, save_glb, write_bytes_atomic  # noqa: E40
 MESHES = REPO / "resources" / "meshes"
 DEMO = REPO / "resources" / "demo"
 BENCH_DIR = REPO / "results" / "bench"
+# The committed results README.md's figures are rendered from (benchmarks/render_readme.py).
+RESULTS_DIR = REPO / "benchmarks" / "results"
 VENV_BIN = Path(sys.executable).parent
 
 
@@ -530,8 +532,10 @@ def write_csv(path, rows: list[dict], columns=None) -> None:
     write_bytes_atomic(path, buf.getvalue().encode())
 
 
-def write_report(out_dir, name: str, markdown: str, csv_rows: dict[str, list[dict]] | None = None) -> Path:
-    """results/bench/<name>.md (printed too) and one CSV per entry: <name>.csv or <name>_<key>.csv."""
+def write_report(out_dir, name: str, markdown: str, csv_rows: dict[str, list[dict]] | None = None,
+                 values: dict | None = None, quick: bool = False) -> Path:
+    """results/bench/<name>.md (printed too), one CSV per entry (<name>.csv or <name>_<key>.csv) and the
+    results file README.md renders (`write_results`: the markdown's tables and `values`)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{name}.md"
@@ -539,7 +543,84 @@ def write_report(out_dir, name: str, markdown: str, csv_rows: dict[str, list[dic
     for key, rows in (csv_rows or {}).items():
         if rows:
             write_csv(out_dir / (f"{name}.csv" if key == "" else f"{name}_{key}.csv"), rows)
+    write_results(name, markdown, values, quick=quick, out_dir=out_dir)
     print(markdown, flush=True)
+    return path
+
+
+# Names of each benchmark's markdown tables, in the order it prints them: README.md's blocks name them
+# (`<!-- bench:NAME.TABLE:start -->`); a table past the list is `table<i>`.
+RESULT_TABLES = {
+    "feature_choice": ["pairs", "summary"],
+    "correspondence": ["categories", "targets", "goals", "timings"],
+    "cross_instance": ["timings"],
+    "fmap_speed": ["stages"],
+    "quality": ["pairs"],
+    "stages": ["stages"],
+    "train_step": ["step"],
+    "scene": ["scene"],
+    "projection": ["projection", "model_step"],
+    "features": ["features"],
+    "bake": ["bake"],
+    "baselines": ["summary", "categories"],
+    "scaling": ["sizes", "assets"],
+    "ablation": ["summary", "categories"],
+    "appearance_loss": ["losses"],
+    "dag": ["dag"],
+    "hostile": ["files"],
+    "demo": ["demo", "train"],
+}
+
+
+def parse_markdown_tables(markdown: str) -> list[dict]:
+    """Every pipe table of a markdown text: [{columns, rows}], cells as the text shows them."""
+    tables, lines = [], markdown.splitlines()
+    i = 0
+    while i < len(lines):
+        if lines[i].startswith("|") and i + 1 < len(lines) and set(lines[i + 1].replace("|", "").strip()) <= set("-: ") \
+                and lines[i + 1].startswith("|"):
+            cells = lambda line: [c.strip() for c in line.strip().strip("|").split("|")]  # noqa: E731
+            table = {"columns": cells(lines[i]), "rows": []}
+            i += 2
+            while i < len(lines) and lines[i].startswith("|"):
+                table["rows"].append(cells(lines[i]))
+                i += 1
+            tables.append(table)
+        else:
+            i += 1
+    return tables
+
+
+def write_results(name: str, markdown: str = "", values: dict | None = None, quick: bool = False, out_dir=None,
+                  extra_tables: dict[str, list[dict]] | None = None, command: str | None = None) -> Path:
+    """benchmarks/results/<name>.json: the tables of `markdown` (named by RESULT_TABLES), `values` (figures
+    README.md's sentences quote) and where they come from (machine, date, load, command line, git commit).
+    A --quick run writes to <out_dir>/results/ instead: tiny runs never replace the committed figures."""
+    names = RESULT_TABLES.get(name, [])
+    found = [t for t in parse_markdown_tables(markdown) if t["columns"] != ["item", "value"]]  # not the machine table
+    tables = {(names[i] if i < len(names) else f"table{i}"): t for i, t in enumerate(found)}
+    for key, rows in (extra_tables or {}).items():
+        rows = fmt_rows(rows)
+        tables[key] = {"columns": list(rows[0]) if rows else [], "rows": [[str(r.get(c, "")) for c in rows[0]] for r in rows]}
+    machine = machine_description()
+    command = command or " ".join(["benchmarks/" + Path(sys.argv[0]).name, *sys.argv[1:]])
+    doc = {
+        "benchmark": name,
+        "source": f"measured by {command}",
+        "meta": {
+            "date": time.strftime("%Y-%m-%d"),
+            "machine": f"{machine['cpu']}, {machine['cores (visible / usable)']} cores, {machine['ram_gb']} GB RAM, torch {machine['torch']}",
+            "load_average": machine["load average (1, 5, 15 min)"],
+            "command": command,
+            "git_commit": machine["tritex"],
+        },
+        "tables": tables,
+        "values": values or {},
+    }
+    folder = Path(out_dir or BENCH_DIR) / "results" if quick else RESULTS_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.json"
+    write_bytes_atomic(path, (json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n").encode())
     return path
 
 

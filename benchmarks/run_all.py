@@ -4,11 +4,19 @@
 
 Each benchmark runs as its own process, one after the other (they would only compete for the
 2 cores otherwise), with its output in results/bench/logs/<name>.log. The suite's own scripts
-(stages, scaling, scene, baselines, ablation) write results/bench/<name>.md, CSVs and PNGs; the
-older ones (projection, features, bake, feature_choice, dag, hostile) print markdown, which is saved as
-<name>.md; quality writes results/bench/quality/quality.md. README.md then holds the machine
-(CPU model, cores, RAM, torch, date, load), a status line per benchmark and every table.
+(stages, scaling, scene, baselines, ablation, correspondence, cross_instance, fmap_speed, demo) write
+results/bench/<name>.md, CSVs and PNGs; the older ones (projection, features, bake, feature_choice, dag,
+hostile, appearance_loss, train_step) print markdown, which is saved as <name>.md; quality writes
+results/bench/quality/quality.md. README.md then holds the machine (CPU model, cores, RAM, torch, date,
+load), a status line per benchmark and every table.
 A failing benchmark is reported in README.md and does not stop the others (exit status 1 at the end).
+
+Every benchmark also writes its committed results file, benchmarks/results/<name>.json (its tables,
+the figures the README's sentences quote, machine, date, load, command line, git commit), from which
+`benchmarks/render_readme.py` renders the README's measured figures; then run that script. --quick
+runs write theirs to results/bench/results/ instead, so tiny runs never replace the committed figures.
+`--skip demo` leaves out the demo run (a fresh `snakemake --cores 2` of the demo config, about a
+quarter of an hour).
 
 Expected time on a quiet 2-core machine: --quick about 15-20 minutes (every script in its tiny
 mode; measured 25 minutes on a machine loaded 3-4x); the full suite about 5-6 hours at the cpu
@@ -48,8 +56,18 @@ BENCHMARKS = {
                 ["--meshes", "fish3", "--steps", "20"], [], True, False),
     "dag": ("bench_dag.py", "Workflow DAG build time for thousands of targets", ["--sizes", "1000"], [], False, False),
     "hostile": ("bench_hostile.py", "Hostile files refused from their headers", [], [], False, False),
+    "correspondence": ("bench_correspondence.py", "Correspondence (fmap) against nn and nearest point", ["--quick"], [], False, False),
+    "cross_instance": ("bench_cross_instance.py", "Cross-instance contact sheets", ["--quick"], ["--steps", "200"], False, False),
+    "fmap_speed": ("bench_fmap_speed.py", "fmap speed per target", ["--quick"], [], False, False),
+    "appearance_loss": ("bench_appearance_loss.py", "Appearance loss (L_app) choice",
+                        ["--meshes", "fish3", "--steps", "5"], ["--meshes", "fish3", "--steps", "600"], False, False),
+    "train_step": ("bench_train_step.py", "One training step at the paper preset's sizes",
+                   ["--steps", "1"], ["--preset", "paper", "--device", "cpu", "--steps", "2"], False, False),
+    "demo": ("bench_demo.py", "The demo from a fresh work folder (snakemake --cores 2)", ["--quick"], [], False, False),
 }
-OWN = ("stages", "scaling", "scene", "baselines", "ablation")
+# Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
+OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "fmap_speed", "demo")
+WRITE_OWN_RESULTS = OWN + ("quality",)
 
 
 def command(name: str, a, out: Path) -> list[str]:
@@ -57,9 +75,11 @@ def command(name: str, a, out: Path) -> list[str]:
     cmd = [sys.executable, str(HERE / script), *(quick_args if a.quick else full_args)]
     if name in OWN:
         cmd += ["--out", str(out), "--threads", str(a.threads)]
+        if name == "cross_instance" and a.quick:  # tiny sheets stay out of docs/
+            cmd += ["--sheets", str(out / "cross_instance_sheets")]
     elif name == "quality":
         cmd += ["--out", str(out / "quality")]
-    elif name in ("projection", "features"):
+    elif name in ("projection", "features", "train_step"):
         cmd += ["--threads", str(a.threads)]
     if takes_steps and a.steps and not a.quick:
         cmd += ["--steps", str(a.steps)]
@@ -93,6 +113,10 @@ def run_one(name: str, a, out: Path) -> dict:
     log.write_text(f"$ {' '.join(cmd)}\n\n--- stdout\n{stdout}\n--- stderr\n{stderr}")
     if rc == 0 and name not in OWN and name != "quality":
         common.write_bytes_atomic(md_path, stdout.encode())
+    if rc == 0 and name not in OWN and name not in WRITE_OWN_RESULTS:  # scripts that only print: their results file
+        text = md_path.read_text() if md_path.is_file() else stdout
+        command_line = " ".join(["benchmarks/" + BENCHMARKS[name][0], *map(str, cmd[2:])])
+        common.write_results(name, text, quick=a.quick, out_dir=out, command=command_line)
     if rc == 0 and md_path.exists():
         text = md_path.read_text()
     else:

@@ -1,0 +1,269 @@
+"""Render README.md's measured figures from the committed results files, benchmarks/results/<name>.json.
+
+    python benchmarks/render_readme.py          # rewrite the marked blocks of README.md
+    python benchmarks/render_readme.py --check  # exit 1, naming the blocks, if README.md differs
+
+A block is `<!-- bench:NAME:start -->` ... `<!-- bench:NAME:end -->`; everything between the markers is
+generated. NAME is `<results file>.<table>` (that table, as the benchmark printed it),
+`<results file>.meta` (where and when it was measured, from what command), or one of the sentences and
+composite tables in BLOCKS below, which quote the files' `values` and tables. Each benchmark writes
+its results file (`benchmarks/common.py::write_results`); `benchmarks/run_all.py` runs them all.
+Prose outside the blocks carries no measured numbers. Stdlib only, so the test runs it in no time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results"
+BLOCK = re.compile(r"(<!-- bench:([\w.]+):start -->\n)(.*?)(<!-- bench:\2:end -->)", re.S)
+
+
+class Missing(Exception):
+    pass
+
+
+def load(results: Path = RESULTS) -> dict:
+    return {p.stem: json.loads(p.read_text()) for p in sorted(results.glob("*.json"))}
+
+
+def _doc(res: dict, name: str) -> dict:
+    if name not in res:
+        raise Missing(f"no results file benchmarks/results/{name}.json")
+    return res[name]
+
+
+def _value(res: dict, name: str, *keys):
+    v = _doc(res, name).get("values", {})
+    for k in keys:
+        if not isinstance(v, dict) or k not in v:
+            raise Missing(f"benchmarks/results/{name}.json has no value {'.'.join(keys)}")
+        v = v[k]
+    return v
+
+
+def _table(res: dict, name: str, table: str) -> dict:
+    tables = _doc(res, name)["tables"]
+    if table not in tables:
+        raise Missing(f"benchmarks/results/{name}.json has no table {table!r} (has {', '.join(tables)})")
+    return tables[table]
+
+
+def markdown(table: dict) -> str:
+    out = ["| " + " | ".join(table["columns"]) + " |", "|" + "---|" * len(table["columns"])]
+    out += ["| " + " | ".join(row) + " |" for row in table["rows"]]
+    return "\n".join(out)
+
+
+def rows(table: dict) -> list[dict]:
+    return [dict(zip(table["columns"], r)) for r in table["rows"]]
+
+
+def meta(res: dict, name: str) -> str:
+    d = _doc(res, name)
+    m = d["meta"]
+    where = ", ".join(x for x in (m.get("date"), m.get("machine"), f"load average {m['load_average']}" if m.get("load_average") else "") if x)
+    line = f"*Measured by `{m['command']}`: {where}. Results file `benchmarks/results/{name}.json`"
+    if not d.get("source", "").startswith("measured by"):
+        line += f" ({d['source']})"
+    return line + ".*"
+
+
+# ---------------------------------------------------------------------------------------------
+# sentences and composite tables
+
+
+def demo(res):
+    if "demo" not in res:
+        return ("The demo's run time on 2 cores is measured by `benchmarks/bench_demo.py` (a fresh work folder, "
+                "`snakemake --cores 2`; `run_all.py` runs it): no run of it is recorded at this commit.")
+    m, v = _doc(res, "demo")["meta"], _doc(res, "demo")["values"]
+    minutes, seconds = divmod(round(v["wall_s"]), 60)
+    train = ", ".join(f"{s} {t:.0f} s" for s, t in sorted(v["train_s"].items()))
+    return (f"From a fresh work folder, `snakemake --cores 2` ran the demo's {v['jobs']} jobs in {minutes} min {seconds} s "
+            f"({m['date']}, load average {m['load_average']}; the train jobs: {train}). " + meta(res, "demo"))
+
+
+def correspondence_missing(res):
+    missing = sorted({m.split("/")[0] for m in _value(res, "correspondence", "not_measured")})
+    if not missing:
+        return "Every textured mesh of the collection was measured."
+    return (f"**Not measured:** {', '.join(missing)} (no scores cached for this code when the table was made: "
+            "their rows are missing, not zero).")
+
+
+def fmap_speed_goal(res, goal_s=15.0):
+    table = rows(_table(res, "fmap_speed", "stages"))
+    near = min({int(r["faces"]) for r in table}, key=lambda f: abs(f - 20000))
+    sel = {r["method"]: float(r["end to end s"]) for r in table if int(r["faces"]) == near}
+    verdict = "under" if all(t <= goal_s for t in sel.values()) else "over"
+    return (f"A {near}-face target takes {sel['fmap']:.2f} s end to end with fmap and {sel['nn']:.2f} s with nn: "
+            f"{verdict} the {goal_s:.0f} s goal.")
+
+
+def quality_summary(res):
+    table = [r for r in rows(_table(res, "quality", "pairs")) if r["target"] != "self"]
+    mean = lambda key: sum(float(r[key]) for r in table) / len(table)  # noqa: E731
+    return (f"Over the {len(table)} deformed targets the network's mean PSNR is {mean('PSNR net'):.2f} dB against "
+            f"NN's {mean('PSNR NN'):.2f} dB, with mean sharpness {mean('sharp net'):.2f} (goal >= 0.9); per target "
+            "and goal, the table.")
+
+
+def _fmt_or_missing(res, name, keys, fmt, rerun):
+    try:
+        v = _value(res, name, *keys)
+    except Missing:
+        return f"(not in `benchmarks/results/{name}.json`: rerun `{rerun}`)"
+    return fmt(v)
+
+
+def _by_size(values: dict) -> list:
+    """(size, value) pairs in increasing size: keys such as "5k", "20k" or "512"."""
+    return sorted(values.items(), key=lambda kv: float(kv[0].rstrip("k")) * (1000 if kv[0].endswith("k") else 1))
+
+
+def speed(res):
+    def get(name, *keys):
+        return _value(res, name, *keys)
+
+    train = get("quality", "train")
+    order = ["fish3", "spot", "cow", "blub"]
+    lines = ["| what | figure | goal |", "|---|---|---|"]
+    lines.append("| train the cpu preset (`ssim` L_app), clownfish / Spot / Quaternius cow / Blub | "
+                 + " / ".join(f"{train[s]['s']:.0f}" for s in order) + " s, peak RSS "
+                 + " / ".join(f"{train[s]['rss_gb']:.2f}" for s in order)
+                 + " GB (Snakemake benchmark of the train job, `bench_quality.py`) | <= 10 min, <= 6 GB for <= 20k faces |")
+    lines.append("| one train step, cpu preset | " + _fmt_or_missing(
+        res, "stages", ["train_step_median_s"], lambda v: f"{v:.2f} s median (`bench_stages.py`)", "benchmarks/bench_stages.py") + " | |")
+    lines.append("| one train step, paper preset, on the CPU (2 threads) | " + _fmt_or_missing(
+        res, "train_step", ["paper_cpu"], lambda v: f"{v['s']:.0f} s, peak RSS {v['rss_gb']:.1f} GB for the whole process "
+        "(`bench_train_step.py --preset paper --device cpu --steps 2`, MSE only); no GPU was lent, so there is no CUDA time: "
+        "`bench_train_step.py --preset paper --device cuda --steps 300` is the prepared check", "run_all.py --only train_step")
+        + " | fits one 80 GB GPU |")
+    lines.append("| one target end to end (normalize, simplify, geometric features, triplane, network, bake, GLB) | " + _fmt_or_missing(
+        res, "stages", ["target"], lambda v: f"{v['command_s']:.1f} s as a command, {v['in_process_s']:.1f} s in process (`bench_stages.py`)",
+        "benchmarks/bench_stages.py") + " | <= 30 s |")
+    lines.append("| a 50-asset scene, models trained beforehand | " + _fmt_or_missing(
+        res, "scene", ["scene"], lambda v: f"{v['wall_s']:.0f} s for the whole scene, {v['per_asset_s']:.1f} s per asset; per rule: "
+        f"features {v['features_mean_s']:.1f} s, transfer {v['transfer_mean_s']:.1f} s mean per job (`bench_scene.py`)",
+        "benchmarks/bench_scene.py") + " | <= 10 min |")
+    lines.append("| triplane projection, 20k faces | " + _fmt_or_missing(
+        res, "projection", ["ms"], lambda v: f"{v['64']:.0f} ms at R 64, {v['256']:.0f} ms at R 256 (`bench_projection.py`)",
+        "run_all.py --only projection") + " | <= 50 ms, <= 0.5 s |")
+    lines.append("| geometric features | " + _fmt_or_missing(
+        res, "features", ["geometric"], lambda v: ", ".join(f"{s:.1f} s at {n}" for n, s in _by_size(v["s"]))
+        + f" vertices; peak {v['peak_gb']:.1f} GB at the largest (`bench_features.py`)", "run_all.py --only features") + " | |")
+    lines.append("| bake, 20k faces, no UVs | " + _fmt_or_missing(
+        res, "bake", ["no_uvs"], lambda v: ", ".join(f"{s:.1f} s at {n}²" for n, s in _by_size(v["s"]))
+        + f" (xatlas is {v['xatlas_pct']:.0f} %) (`bench_bake.py`)", "run_all.py --only bake") + " | |")
+    return "\n".join(lines)
+
+
+def baselines_sentence(res):
+    summary = {r["method"]: float(r["psnr"]) for r in rows(_table(res, "baselines", "summary"))}
+    cats = rows(_table(res, "baselines", "categories"))
+    delta = {c: float(next(r["psnr"] for r in cats if r["category"] == c and r["method"] == "network"))
+             - float(next(r["psnr"] for r in cats if r["category"] == c and r["method"] == "nn"))
+             for c in dict.fromkeys(r["category"] for r in cats)}
+    per = "; ".join(f"{c} {d:+.1f} dB" for c, d in delta.items())
+    lead = "edges out" if summary["network"] > summary["nn"] else "trails"
+    return (f"The network {lead} NN on PSNR overall ({summary['network']:.2f} vs {summary['nn']:.2f} dB; {per}), against "
+            f"nearest point's {summary['nearest point']:.2f} and mean colour's {summary['mean colour']:.2f}.")
+
+
+def scaling_sentence(res):
+    assets = rows(_table(res, "scaling", "assets"))
+    many = [float(r["wall_per_target_s"]) for r in assets if int(r["targets"]) >= 10]
+    dry = max(float(r["dry_run_s"]) for r in assets)
+    top = max(int(r["targets"]) for r in assets)
+    out = (f"Wall time per target is {min(many):.1f}-{max(many):.1f} s from 10 targets on (two jobs at a time); the DAG is "
+           f"built in at most {dry:.1f} s for up to {top} targets (thousands: `docs/cluster.md`).")
+    jobs = _doc(res, "scaling").get("values", {}).get("jobs")
+    if jobs:
+        out += (f" Per job: features {jobs['features_s']:.1f} s, transfer {jobs['transfer_s']:.1f} s, normalize and simplify "
+                f"{jobs['normalize_s']:.1f} s each (mean over the {top}-target batch), at most {jobs['max_rss_gb']:.2f} GB.")
+    return out
+
+
+def ablation_train(res):
+    t = _value(res, "ablation", "train")
+    return f"Each training took {t['min_s']:.0f}-{t['max_s']:.0f} s at {t['min_rss_gb']:.2f}-{t['max_rss_gb']:.2f} GB."
+
+
+def dag_sentence(res):
+    d = rows(_table(res, "dag", "dag"))
+    dry = [r for r in d if r["plan"].startswith("dry run, everything")]
+    return ("DAG build time, measured by dry run on 2 cores (`benchmarks/bench_dag.py`): "
+            + ", ".join(f"{int(r['targets'].replace(',', '')):,} targets {float(r['wall (s)']):.0f} s" for r in dry)
+            + " (dry-run listing included).")
+
+
+BLOCKS = {
+    "demo": demo,
+    "correspondence.missing": correspondence_missing,
+    "fmap_speed.goal": fmap_speed_goal,
+    "quality.summary": quality_summary,
+    "speed": speed,
+    "baselines.sentence": baselines_sentence,
+    "scaling.sentence": scaling_sentence,
+    "ablation.train": ablation_train,
+    "dag.sentence": dag_sentence,
+}
+
+
+def render_block(name: str, res: dict) -> str:
+    if name in BLOCKS:
+        return BLOCKS[name](res)
+    file, _, part = name.partition(".")
+    if part == "meta":
+        return meta(res, file)
+    if part:
+        return markdown(_table(res, file, part))
+    raise Missing(f"unknown block {name!r}")
+
+
+def render(text: str, res: dict) -> tuple[str, list[str]]:
+    """README text with every block rendered; and the errors (a block that cannot be rendered keeps its text)."""
+    errors = []
+
+    def sub(m):
+        try:
+            body = render_block(m.group(2), res).rstrip("\n") + "\n"
+        except (Missing, KeyError, ValueError, StopIteration) as exc:
+            errors.append(f"{m.group(2)}: {exc}")
+            body = m.group(3)
+        return m.group(1) + body + m.group(4)
+
+    return BLOCK.sub(sub, text), errors
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--check", action="store_true", help="change nothing; exit 1 if README.md is not what the results render")
+    p.add_argument("--readme", default=str(REPO / "README.md"))
+    p.add_argument("--results", default=str(RESULTS))
+    a = p.parse_args(argv)
+    readme = Path(a.readme)
+    text = readme.read_text()
+    new, errors = render(text, load(Path(a.results)))
+    for e in errors:
+        print(f"render_readme: cannot render block {e}", file=sys.stderr)
+    if a.check:
+        stale = [m.group(2) for m, n in zip(BLOCK.finditer(text), BLOCK.finditer(new)) if m.group(3) != n.group(3)]
+        for n in stale:
+            print(f"render_readme: block {n} of {readme.name} differs from benchmarks/results: run benchmarks/render_readme.py",
+                  file=sys.stderr)
+        return 1 if stale or errors else 0
+    if new != text:
+        readme.write_text(new)
+        print(f"render_readme: {readme} updated")
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

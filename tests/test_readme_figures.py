@@ -1,0 +1,48 @@
+"""README.md's measured figures are what benchmarks/results/*.json render (benchmarks/render_readme.py)."""
+
+import json
+import re
+import subprocess
+import sys
+
+from conftest import REPO
+
+sys.path.insert(0, str(REPO / "benchmarks"))
+import render_readme  # noqa: E402
+
+
+def test_readme_matches_the_results_files():
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "render_readme.py"), "--check"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_check_fails_on_a_hand_edited_figure(tmp_path):
+    readme = (REPO / "README.md").read_text()
+    m = re.search(r"(<!-- bench:baselines.summary:start -->\n)(.*?)(<!-- bench:baselines.summary:end -->)", readme, re.S)
+    assert m, "README.md has no baselines.summary block"
+    edited = readme.replace(m.group(2), m.group(2).replace("|", "| 99.99 |", 1), 1)
+    (tmp_path / "README.md").write_text(edited)
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "render_readme.py"), "--check", "--readme", str(tmp_path / "README.md")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1 and "baselines.summary" in proc.stderr
+
+
+def test_every_results_file_and_quoted_script_is_run_by_run_all():
+    run_all = (REPO / "benchmarks" / "run_all.py").read_text()
+    scripts = set(re.findall(r'"(bench_\w+\.py)"', run_all))
+    quoted = set(re.findall(r"bench_\w+\.py", (REPO / "README.md").read_text()))
+    assert quoted <= scripts, f"README quotes benchmarks run_all.py does not run: {sorted(quoted - scripts)}"
+    for path in (REPO / "benchmarks" / "results").glob("*.json"):
+        doc = json.loads(path.read_text())
+        assert f'"{path.stem}": ("bench_{path.stem}.py"' in run_all, f"{path.name}: not a run_all benchmark"
+        assert {"source", "meta", "tables", "values"} <= set(doc) and {"date", "machine", "command"} <= set(doc["meta"])
+
+
+def test_every_block_names_something_that_renders():
+    readme = (REPO / "README.md").read_text()
+    names = re.findall(r"<!-- bench:([\w.]+):start -->", readme)
+    assert len(names) == len(re.findall(r"<!-- bench:[\w.]+:end -->", readme)) and len(names) >= 30
+    results = render_readme.load()
+    for name in names:
+        assert render_readme.render_block(name, results).strip(), name
