@@ -154,7 +154,11 @@ def main(argv=None):
     common.plot_bars(out / "ablation.png", [r["variant"] for r in overall], {"PSNR (dB)": [r["psnr"] for r in overall]},
                      "PSNR (dB), mean of categories", "Ablation: PSNR per variant")
     md.append("![ablation PSNR](ablation.png)\n")
-    common.write_report(out, "ablation", "\n".join(md), {"": summary, "pairs": rows, "train": train_rows}, quick=a.quick)
+    fresh = [r for r in train_rows if r["train_s"] == r["train_s"]]  # NaN: reused, not timed
+    values = {"train": {"min_s": min(r["train_s"] for r in fresh), "max_s": max(r["train_s"] for r in fresh),
+                        "min_rss_gb": min(r["peak_rss_mb"] for r in fresh) / 1024,
+                        "max_rss_gb": max(r["peak_rss_mb"] for r in fresh) / 1024}} if fresh else {}
+    common.write_report(out, "ablation", "\n".join(md), {"": summary, "pairs": rows, "train": train_rows}, values=values, quick=a.quick)
 
 
 if __name__ == "__main__":

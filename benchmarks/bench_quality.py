@@ -144,6 +144,30 @@ def main(argv=None):
     text = table + "\n".join(summary) + "\n"
     (out / "quality.md").write_text(text)
     print(text)
+    write_results(rows)
+
+
+def write_results(rows: list[dict]) -> None:
+    """benchmarks/results/quality.json: the README's table (one row per target, the goal each misses) and
+    each source's training time and peak memory."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import common
+
+    def goal(r):
+        if r["target"] == "self":
+            need = TARGET_PSNR[r["kind"]]
+            return f"self >= {need:.0f} dB: {'yes' if r['psnr_net'] >= need else 'no'}"
+        missed = [name for name, ok in (("PSNR", r["psnr_net"] > r["psnr_nn"]), ("sharpness", r["sharp_net"] >= 0.9),
+                                        ("histogram", r["hist_net"] <= r["hist_nn"])) if not ok]
+        return f"no ({', '.join(missed)})" if missed else "yes"
+
+    table = [{"source": r["source"], "kind": r["kind"], "target": r["target"],
+              "PSNR net": f"{r['psnr_net']:.2f}", "PSNR NN": f"{r['psnr_nn']:.2f}", "sharp net": f"{r['sharp_net']:.2f}",
+              "sharp NN": f"{r['sharp_nn']:.2f}", "hist net": f"{r['hist_net']:.3f}", "hist NN": f"{r['hist_nn']:.3f}",
+              "net without snap: PSNR / sharp / hist": f"{r['psnr_raw']:.2f} / {r['sharp_raw']:.2f} / {r['hist_raw']:.3f}",
+              "goal met": goal(r)} for r in rows]
+    train = {r["source"]: {"s": r["train_s"], "rss_gb": r["train_rss_mb"] / 1024} for r in rows}
+    common.write_results("quality", markdown_table(table, list(table[0])), {"train": train})
 
 
 if __name__ == "__main__":

@@ -129,7 +129,11 @@ def main(argv=None):
                      {"sum s": [r["sum_s"] for r in rules]}, "seconds (sum over jobs)",
                      f"Scene of {count} assets: job time per rule (wall {wall:.0f} s)")
     md.append("![time per rule](scene.png)\n")
-    common.write_report(out, "scene", "\n".join(md), {"": per_rule + [{"rule": "WALL", "sum_s": wall}], "jobs": jobs}, quick=a.quick)
+    mean = {r["rule"]: r["mean_s"] for r in per_rule}
+    values = {"scene": {"assets": count, "wall_s": wall, "per_asset_s": wall / count,
+                        "features_mean_s": mean.get("scene_features", float("nan")), "transfer_mean_s": mean.get("scene_transfer", float("nan"))}}
+    common.write_report(out, "scene", "\n".join(md), {"": per_rule + [{"rule": "WALL", "sum_s": wall}], "jobs": jobs},
+                        values=values, quick=a.quick)
 
 
 if __name__ == "__main__":

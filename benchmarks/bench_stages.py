@@ -148,7 +148,10 @@ def main(argv=None):
         f"End to end as a command: {e2e:.1f} s ({cli['inner_seconds']:.1f} s after interpreter start), "
         f"peak RSS {cli['peak_rss_mb']:.0f} MB; target <= 30 s: {'met' if e2e <= 30 else 'NOT met'}.\n",
     ]
-    common.write_report(out, "stages", "\n".join(md), {"": st.rows}, quick=a.quick)
+    values = {"target": {"command_s": e2e, "in_process_s": cli["inner_seconds"]}}
+    if any(r["stage"] == "train step (median)" for r in st.rows):
+        values["train_step_median_s"] = st.seconds("train step (median)")
+    common.write_report(out, "stages", "\n".join(md), {"": st.rows}, values=values, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -564,7 +564,7 @@ RESULT_TABLES = {
     "bake": ["bake"],
     "baselines": ["summary", "categories"],
     "scaling": ["sizes", "assets"],
-    "ablation": ["summary", "categories"],
+    "ablation": ["summary", "categories", "paper", "train"],
     "appearance_loss": ["losses"],
     "dag": ["dag"],
     "hostile": ["files"],
@@ -618,6 +618,8 @@ def write_results(name: str, markdown: str = "", values: dict | None = None, qui
         "values": values or {},
     }
     folder = Path(out_dir or BENCH_DIR) / "results" if quick else RESULTS_DIR
+    if os.environ.get("TRITEX_BENCH_RESULTS"):  # run_all.py --quick: scripts without --quick of their own
+        folder = Path(os.environ["TRITEX_BENCH_RESULTS"])
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.json"
     write_bytes_atomic(path, (json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n").encode())

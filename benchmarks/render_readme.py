@@ -114,11 +114,46 @@ def quality_summary(res):
             "and goal, the table.")
 
 
+def _nearest(table_rows, key, to):
+    return [r for r in table_rows if int(r[key].replace(",", "")) == min((int(x[key].replace(",", "")) for x in table_rows),
+                                                                          key=lambda f: abs(f - to))]
+
+
+# The figures the speed table quotes from a print-only benchmark's own table, where its results file has
+# no `values` (a run through run_all.py writes only the tables such a script prints).
+def _projection_ms(res):
+    sel = _nearest(rows(_table(res, "projection", "projection")), "faces", 20000)
+    return {r["R"]: float(r["static ms"]) for r in sel}
+
+
+def _features_geometric(res):
+    sel = [r for r in rows(_table(res, "features", "features")) if r["backend"].split()[0] == "geometric"]
+    big = max(sel, key=lambda r: int(r["vertices"]))
+    return {"s": {r["vertices"]: float(r["time (s)"]) for r in sel}, "peak_gb": float(big["peak RSS (MB)"]) / 1024}
+
+
+def _bake_no_uvs(res):
+    sel = _nearest(rows(_table(res, "bake", "bake")), "faces", 20000)
+    return {"s": {r["size"]: float(r["bake_texture s"]) for r in sel},
+            "xatlas_pct": 100 * float(sel[0]["xatlas s"]) / float(sel[0]["bake_texture s"])}
+
+
+def _train_step_paper(res):
+    r = next(r for r in rows(_table(res, "train_step", "step")) if r["preset"] == "paper")
+    return {"s": float(r["s/step (median)"]), "rss_gb": float(r["peak memory GiB"])}
+
+
+FROM_TABLES = {"projection": _projection_ms, "features": _features_geometric, "bake": _bake_no_uvs, "train_step": _train_step_paper}
+
+
 def _fmt_or_missing(res, name, keys, fmt, rerun):
     try:
         v = _value(res, name, *keys)
     except Missing:
-        return f"(not in `benchmarks/results/{name}.json`: rerun `{rerun}`)"
+        try:
+            v = FROM_TABLES[name](res)
+        except (KeyError, Missing, StopIteration, ValueError):
+            return f"(not in `benchmarks/results/{name}.json`: rerun `{rerun}`)"
     return fmt(v)
 
 

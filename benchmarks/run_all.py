@@ -67,7 +67,7 @@ BENCHMARKS = {
 }
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
 OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "fmap_speed", "demo")
-WRITE_OWN_RESULTS = OWN + ("quality",)
+WRITE_OWN_RESULTS = OWN + ("quality",)  # the others' results files run_all writes from the markdown they print
 
 
 def command(name: str, a, out: Path) -> list[str]:
@@ -101,6 +101,8 @@ def run_one(name: str, a, out: Path) -> dict:
     log.parent.mkdir(parents=True, exist_ok=True)
     env = common.thread_env()
     env["PYTHONPATH"] = str(common.REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    if a.quick:  # tiny runs never replace the committed results files
+        env["TRITEX_BENCH_RESULTS"] = str(out / "results")
     print(f"== {name}: {' '.join(cmd)}", flush=True)
     start = time.perf_counter()
     try:
