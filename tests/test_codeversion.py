@@ -69,3 +69,17 @@ def test_every_rule_versions_the_subcommand_it_runs():
                 checked += 1
             assert "version=TRITEX_VERSION" not in block
     assert checked >= 19
+
+
+def test_benchmark_cache_keys_follow_the_modules_they_name(tmp_path):
+    """benchmarks/common.py::cache_key hashes modules_digest: a module's import closure, nothing else."""
+    from tritex.codeversion import modules_digest
+
+    root = package_copy(tmp_path)
+    before = modules_digest(["tritex.deform"], root)
+    with open(root / "bake.py", "a") as fh:
+        fh.write("\n# a change deform does not reach\n")
+    assert modules_digest(["tritex.deform"], root) == before
+    with open(root / "mesh.py", "a") as fh:  # deform imports mesh
+        fh.write("\n# a change it reaches\n")
+    assert modules_digest(["tritex.deform"], root) != before
