@@ -83,3 +83,44 @@ def test_benchmark_cache_keys_follow_the_modules_they_name(tmp_path):
     with open(root / "mesh.py", "a") as fh:  # deform imports mesh
         fh.write("\n# a change it reaches\n")
     assert modules_digest(["tritex.deform"], root) != before
+
+
+def test_snakemake_reruns_a_job_after_a_change_to_its_code(tmp_path):
+    """In a copy of the workflow: after a run, a change to mesh.py (which normalize reaches) plans the
+    normalize job again; a change to bake.py (which it does not) plans nothing."""
+    import subprocess
+    import sys
+
+    import yaml
+
+    from conftest import DEMO, tool_env
+
+    repo = tmp_path / "repo"
+    shutil.copytree(REPO / "tritex", repo / "tritex", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(REPO / "workflow", repo / "workflow")
+    shutil.copytree(REPO / "envs", repo / "envs")
+    shutil.copy(REPO / "Snakefile", repo / "Snakefile")
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copy(DEMO / "fish" / "clownfish.glb", work / "clownfish.glb")
+    (work / "config.yaml").write_text(yaml.safe_dump(
+        {"preset": "cpu", "categories": {"fish": {"sources": {"clownfish": "clownfish.glb"}, "targets": {}}}}))
+    env = tool_env()
+    env["PYTHONPATH"] = str(REPO)  # the jobs' `tritex` is this checkout's; the rule versions come from the copy
+
+    def snakemake(*args):
+        cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(repo / "Snakefile"), "--directory", str(work),
+               "--cores", "1", "--workflow-profile", "none", *args, "results/normalized/clownfish.glb"]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        return proc.stdout + proc.stderr
+
+    snakemake()
+    assert "Nothing to be done" in snakemake("-n")
+    with open(repo / "tritex" / "bake.py", "a") as fh:
+        fh.write("\n# a change normalize does not reach\n")
+    assert "Nothing to be done" in snakemake("-n")
+    with open(repo / "tritex" / "mesh.py", "a") as fh:
+        fh.write("\n# a change normalize reaches\n")
+    planned = snakemake("-n")
+    assert "normalize" in planned and "Nothing to be done" not in planned, planned[-2000:]
