@@ -46,3 +46,18 @@ def test_every_block_names_something_that_renders():
     results = render_readme.load()
     for name in names:
         assert render_readme.render_block(name, results).strip(), name
+
+
+def test_a_benchmark_table_survives_the_results_file(tmp_path, monkeypatch):
+    """write_results keeps a printed table cell for cell, and a --quick run writes outside benchmarks/results."""
+    import common
+
+    rows = [{"method": "fmap", "pairs": 6, "psnr": 25.2734}, {"method": "nn", "pairs": 6, "psnr": 20.6699}]
+    text = common.table(rows, digits={"psnr": 2})
+    path = common.write_results("demo_test", "## heading\n\n" + text, {"x": 1.5}, quick=True, out_dir=tmp_path)
+    assert path.parent == tmp_path / "results"
+    doc = json.loads(path.read_text())
+    assert render_readme.markdown(doc["tables"]["table0"]) + "\n" == text
+    assert doc["values"] == {"x": 1.5} and doc["source"].startswith("measured by")
+    monkeypatch.setenv("TRITEX_BENCH_RESULTS", str(tmp_path / "env"))
+    assert common.write_results("demo_test", text).parent == tmp_path / "env"
