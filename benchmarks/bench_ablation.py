@@ -63,8 +63,12 @@ def slug(variant: str) -> str:
 
 def train_variant(work: Path, source: str, variant: str, flags, with_variants: bool, count: int, settings: str,
                   steps: int, threads: int) -> tuple[Path, dict]:
-    """One `tritex train` run on the workflow's prepared inputs (cached by variant and steps)."""
-    model = work / "ablation" / slug(variant) / f"{source}_s{steps}.pt"
+    """One `tritex train` run on the workflow's prepared inputs (cached under the key of the training code
+    and every setting of the run)."""
+    key = common.cache_key({"source": source, "variant": variant, "flags": list(flags), "with_variants": with_variants,
+                            "count": count, "settings": settings, "steps": steps},
+                           common.TRAIN_MODULES + common.PREPARE_MODULES + ["tritex.cli"])
+    model = work / "ablation" / slug(variant) / f"{source}_s{steps}_{key}.pt"
     if model.exists():
         return model, {"seconds": float("nan"), "peak_rss_mb": float("nan")}
     r = work / "results"
@@ -150,7 +154,11 @@ def main(argv=None):
     common.plot_bars(out / "ablation.png", [r["variant"] for r in overall], {"PSNR (dB)": [r["psnr"] for r in overall]},
                      "PSNR (dB), mean of categories", "Ablation: PSNR per variant")
     md.append("![ablation PSNR](ablation.png)\n")
-    common.write_report(out, "ablation", "\n".join(md), {"": summary, "pairs": rows, "train": train_rows})
+    fresh = [r for r in train_rows if r["train_s"] == r["train_s"]]  # NaN: reused, not timed
+    values = {"train": {"min_s": min(r["train_s"] for r in fresh), "max_s": max(r["train_s"] for r in fresh),
+                        "min_rss_gb": min(r["peak_rss_mb"] for r in fresh) / 1024,
+                        "max_rss_gb": max(r["peak_rss_mb"] for r in fresh) / 1024}} if fresh else {}
+    common.write_report(out, "ablation", "\n".join(md), {"": summary, "pairs": rows, "train": train_rows}, values=values, quick=a.quick)
 
 
 if __name__ == "__main__":

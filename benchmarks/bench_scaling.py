@@ -61,7 +61,7 @@ def bench_sizes(work: Path, sizes: list[int], model_path: Path) -> list[dict]:
     blub = common.load_mesh(common.mesh_file("fish/blub.glb"))
     raws = {}
     for n in sizes:
-        raws[n] = work / f"size_{n}" / "raw.glb"
+        raws[n] = work / f"size_{n}" / common.cache_key({"mesh": "fish/blub.glb", "faces": n}, ["tritex.mesh", "benchmarks/common.py"]) / "raw.glb"
         raws[n].parent.mkdir(parents=True, exist_ok=True)
         if not raws[n].exists():
             common.save_glb(common.at_face_count(blub, n), raws[n])
@@ -187,7 +187,7 @@ def main(argv=None):
             md.append(f"Largest batch run: {ran[-1]['targets']} targets in {ran[-1]['wall_s']:.0f} s "
                       f"({ran[-1]['wall_per_target_s']:.1f} s per target on 2 cores).\n")
         csvs["assets"], csvs["rules"] = asset_rows, rule_rows
-    common.write_report(out, "scaling", "\n".join(md), csvs)
+    common.write_report(out, "scaling", "\n".join(md), csvs, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -40,7 +40,8 @@ import common  # noqa: E402
 def make_target(work: Path) -> Path:
     from tritex.deform import smooth_warp, subdivide_sliding
 
-    path = work / "target_raw.glb"
+    path = work / common.cache_key({"mesh": "quadrupeds/spot_cow.glb", "amplitude": 0.03, "seed": 1}, ["tritex.deform"]) / "target_raw.glb"
+    path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists():
         spot = common.load_mesh(common.mesh_file("quadrupeds/spot_cow.glb"))
         common.save_glb(smooth_warp(subdivide_sliding(spot), amplitude=0.03, seed=1).bare(), path)
@@ -147,7 +148,10 @@ def main(argv=None):
         f"End to end as a command: {e2e:.1f} s ({cli['inner_seconds']:.1f} s after interpreter start), "
         f"peak RSS {cli['peak_rss_mb']:.0f} MB; target <= 30 s: {'met' if e2e <= 30 else 'NOT met'}.\n",
     ]
-    common.write_report(out, "stages", "\n".join(md), {"": st.rows})
+    values = {"target": {"command_s": e2e, "in_process_s": cli["inner_seconds"]}}
+    if any(r["stage"] == "train step (median)" for r in st.rows):
+        values["train_step_median_s"] = st.seconds("train step (median)")
+    common.write_report(out, "stages", "\n".join(md), {"": st.rows}, values=values, quick=a.quick)
 
 
 if __name__ == "__main__":
