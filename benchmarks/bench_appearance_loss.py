@@ -28,7 +28,7 @@ from tritex.config import resolve  # noqa: E402
 from tritex.evaluate import evaluate_field, markdown_table  # noqa: E402
 from tritex.features import FeatureConfig, extract_features, feature_attrs  # noqa: E402
 from tritex.features.store import read_features, write_features  # noqa: E402
-from tritex.io import load_mesh  # noqa: E402
+from tritex.mesh_io import load_mesh  # noqa: E402
 from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file  # noqa: E402
 from tritex.train import TrainConfig, train  # noqa: E402
 from tritex.features import settings_json as feature_settings_json  # noqa: E402

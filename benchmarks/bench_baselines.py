@@ -48,7 +48,7 @@ def source_samples(source_glb, count: int = SAMPLES, seed: int = 0):
     """Area-uniform points of the textured source (normalized frame) and their display colours."""
     import trimesh
 
-    from tritex.io import load_mesh
+    from tritex.mesh_io import load_mesh
     from tritex.render import albedo
 
     mesh = load_mesh(source_glb)
@@ -75,7 +75,7 @@ def mean_colour_field(colors):
 
 def bake_field(pair, work: Path, field, settings, out_glb) -> None:
     from tritex.bake import export_glb
-    from tritex.io import load_mesh
+    from tritex.mesh_io import load_mesh
     from tritex.transfer import bake, read_frame
 
     files = common.gt_prepared(pair, work)

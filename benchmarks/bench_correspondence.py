@@ -130,8 +130,8 @@ def main(argv=None):
     from tritex.deform import make_benchmark
     from tritex.evaluate import evaluate_pair
     from tritex.features import FeatureConfig
-    from tritex.io import load_mesh
-    from tritex.metrics import average_by_category
+    from tritex.mesh_io import load_mesh
+    from tritex.metrics.aggregate import average_by_category
     from tritex.transfer import BakeSettings, SourceAsset, bake, load_model, read_frame, transfer_one
 
     names = a.meshes or (["blub", "spot", "bob", "kenney"] if a.quick else sorted(TEXTURED))

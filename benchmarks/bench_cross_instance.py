@@ -39,7 +39,7 @@ def main(argv=None):
 
     from tritex.config import resolve
     from tritex.features import FeatureConfig, extract_to_file
-    from tritex.io import load_mesh
+    from tritex.mesh_io import load_mesh
     from tritex.mesh import normalize_file, simplify_file
     from tritex.report import _label, _save_png, map_picture, turntable
     from tritex.train import TrainConfig, train

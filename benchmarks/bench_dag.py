@@ -26,6 +26,10 @@ from pathlib import Path
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from tritex.snakemake_runner import snakemake_command, tool_env  # noqa: E402
+
 MESH = REPO / "resources" / "demo" / "fish" / "clownfish.glb"
 
 
@@ -45,16 +49,11 @@ def make_project(root: Path, n_targets: int, n_sources: int) -> Path:
 
 
 def snakemake_cmd(work: Path, *extra) -> list[str]:
-    return [
-        sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work),
-        "--configfile", str(work / "config.yaml"), "--cores", "1", "-n", "--quiet", "rules", "host", *extra,
-    ]
+    return snakemake_command(work, "--configfile", work / "config.yaml", "--cores", "1", "-n", "--quiet", "rules", "host", *extra)
 
 
 def env() -> dict:
-    out = dict(os.environ)
-    out["PATH"] = str(Path(sys.executable).parent) + os.pathsep + out.get("PATH", "")
-    return out
+    return tool_env()
 
 
 def measure(cmd: list[str]) -> tuple[float, float, int]:
@@ -90,11 +89,10 @@ def first_submission(work: Path, *extra: str) -> tuple[float, float]:
     script = work / "note_and_refuse.sh"
     script.write_text(f"#!/bin/sh\n[ -f {stamp} ] || date +%s.%N > {stamp}\nexit 1\n")
     script.chmod(0o755)
-    cmd = [
-        sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work),
-        "--configfile", str(work / "config.yaml"), "--workflow-profile", "none", "--executor", "cluster-generic",
-        "--cluster-generic-submit-cmd", str(script), "--jobs", "1", "--quiet", "rules", "host", *extra,
-    ]
+    cmd = snakemake_command(
+        work, "--configfile", work / "config.yaml", "--workflow-profile", "none", "--executor", "cluster-generic",
+        "--cluster-generic-submit-cmd", script, "--jobs", "1", "--quiet", "rules", "host", *extra,
+    )
     start = time.time()
     proc = subprocess.run(["/usr/bin/time", "-f", "TIME %e %M", *cmd], env=env(), capture_output=True, text=True)
     if not stamp.exists():

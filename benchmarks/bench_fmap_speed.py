@@ -33,7 +33,7 @@ def main(argv=None):
     from tritex.deform import bend, load_normalized
     from tritex.features import FeatureConfig, extract_to_file
     from tritex.features.store import read_features
-    from tritex.io import load_mesh, save_glb
+    from tritex.mesh_io import load_mesh, save_glb
     from tritex.mesh import normalize_file, simplify_file
     from tritex.transfer import (BakeSettings, SourceAsset, aligned_target, bake, colour_field, correspondence,
                                  in_source_frame, prepare_raw, read_frame)

@@ -18,7 +18,7 @@ import torch
 
 import common  # noqa: E402  (benchmarks/common.py, beside this script)
 from tritex import triplane as tp
-from tritex.io import load_mesh
+from tritex.mesh_io import load_mesh
 from tritex.model import TriTexNet, cpu_model_config, param_groups
 
 MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import subprocess
 import sys
 import time
@@ -30,6 +29,7 @@ sys.path.insert(0, str(REPO))
 
 from tritex.deform import make_benchmark  # noqa: E402
 from tritex.evaluate import evaluate_pair, markdown_table  # noqa: E402
+from tritex.snakemake_runner import snakemake_command, tool_env  # noqa: E402
 from tritex.transfer import BakeSettings, load_model, transfer_one  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
@@ -47,10 +47,8 @@ TARGET_PSNR = {"vertex": 25.0, "uv": 22.0}
 
 def run_workflow(work: Path, config: dict, targets: list[str]) -> float:
     (work / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
-    env = dict(os.environ)
-    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
-    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work),
-           "--cores", "2", "--configfile", str(work / "config.yaml"), "--rerun-incomplete", "--", *targets]
+    env = tool_env()
+    cmd = snakemake_command(work, "--cores", "2", "--configfile", work / "config.yaml", "--rerun-incomplete", "--", *targets)
     t0 = time.time()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if proc.returncode != 0:

@@ -49,7 +49,7 @@ def bench_sizes(work: Path, sizes: list[int], model_path: Path) -> list[dict]:
 
     from tritex.config import resolve
     from tritex.features import extract_features
-    from tritex.io import load_mesh
+    from tritex.mesh_io import load_mesh
     from tritex.mesh import normalize_file, simplify_file
     from tritex.transfer import BakeSettings, bake, feature_config_from_model, load_model, network_field, transfer_raw
     from tritex.features.store import FeatureFile

@@ -60,7 +60,7 @@ def main(argv=None):
     from tritex.config import resolve
     from tritex.features import extract_features, feature_attrs
     from tritex.features.store import read_features, write_features
-    from tritex.io import load_mesh
+    from tritex.mesh_io import load_mesh
     from tritex.mesh import normalize_file, simplify_file
     from tritex.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
     from tritex.features import settings_json as feature_settings_json

@@ -32,7 +32,10 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from tritex.evaluate import markdown_table  # noqa: E402
-from tritex.io import Mesh, load_mesh, save_glb, write_bytes_atomic  # noqa: E402
+from tritex.atomic import write_bytes_atomic  # noqa: E402
+from tritex.mesh_io import load_mesh, save_glb  # noqa: E402
+from tritex.meshdata import Mesh  # noqa: E402
+from tritex.snakemake_runner import snakemake_command  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
 DEMO = REPO / "resources" / "demo"
@@ -204,8 +207,7 @@ def run_snakemake(work: Path, targets: list[str], cores: int = 2, dry_run: bool 
 
     Exits with the tail of Snakemake's output when it fails."""
     work = Path(work)
-    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work),
-           "--cores", str(cores), "--configfile", str(work / "config.yaml"), "--rerun-incomplete", *extra]
+    cmd = snakemake_command(work, "--cores", cores, "--configfile", work / "config.yaml", "--rerun-incomplete", *extra)
     if dry_run:
         cmd += ["-n", "--quiet", "rules"]
     cmd += ["--", *targets]
@@ -449,7 +451,7 @@ METRICS = ("psnr", "ssim", "delta_e", "sharpness", "hist_to_source", "sifid", "c
 def category_summary(rows: list[dict], group_key: str) -> list[dict]:
     """Per value of `group_key` (method or variant): means per category, then across categories
     (`tritex.metrics.average_by_category`), one row per (group, category) plus its ALL row."""
-    from tritex.metrics import average_by_category
+    from tritex.metrics.aggregate import average_by_category
 
     out = []
     for group in dict.fromkeys(r[group_key] for r in rows):

@@ -1,10 +1,11 @@
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tritex import snakemake_runner
 
 REPO = Path(__file__).resolve().parents[1]
 MESHES = REPO / "resources" / "meshes"
@@ -23,15 +24,13 @@ def shared_mesh(rel: str) -> Path:
 
 def tool_env() -> dict:
     """Environment for subprocesses: this interpreter's bin dir first, so `tritex` and `snakemake` resolve."""
-    env = dict(os.environ)
-    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
+    env = snakemake_runner.tool_env()
     env.setdefault("PYOPENGL_PLATFORM", "osmesa")
     return env
 
 
 def run_snakemake(workdir: Path, *args, check=True, timeout=1200) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir), *args]
-    proc = subprocess.run(cmd, env=tool_env(), capture_output=True, text=True, timeout=timeout)
+    proc = snakemake_runner.run_snakemake(workdir, *args, env=tool_env(), timeout=timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"snakemake failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
     return proc

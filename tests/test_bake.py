@@ -18,7 +18,8 @@ from tritex.bake import (
     rasterize_uv,
     validate_gltf,
 )
-from tritex.io import Mesh, load_mesh
+from tritex.mesh_io import load_mesh
+from tritex.meshdata import Mesh
 from tritex.render import sample_texture, srgb_to_linear
 
 MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"

@@ -27,7 +27,8 @@ import trimesh
 import yaml
 
 from conftest import DEMO, REPO, run_snakemake, tool_env
-from tritex.io import load_mesh
+from tritex.mesh_io import load_mesh
+from tritex.snakemake_runner import snakemake_command
 
 pytest.importorskip("snakemake_executor_plugin_slurm")
 pytest.importorskip("snakemake_executor_plugin_cluster_generic")
@@ -290,8 +291,8 @@ def test_slurm_profile_submits_training_to_a_gpu(runs, tmp_path):
     env = tool_env()
     env["PATH"] = f"{bin_dir}{os.pathsep}{env['PATH']}"
     model = "results/models/fish/clownfish.pt"
-    cmd = [
-        sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work), model,
+    cmd = snakemake_command(
+        work, model,
         "--workflow-profile", str(SLURM_PROFILE),
         "--set-resources", "train:slurm_partition=gpu", "train:gpu_model=h100",
         "--slurm-init-seconds-before-status-checks", "1",

@@ -18,7 +18,9 @@ from tritex.evaluate import evaluate_pair
 from tritex.features import FeatureConfig
 from tritex.features.spectral import compute_spectral, locate
 from tritex.features.store import read_features
-from tritex.io import Mesh, MeshError, save_glb
+from tritex.errors import MeshError
+from tritex.mesh_io import save_glb
+from tritex.meshdata import Mesh
 from tritex.transfer import BakeSettings, SourceAsset, correspondence, prepare_raw, transfer_one
 
 # Measured on the bent clownfish (quaternius_fish3, 1374 spectral vertices after refinement):

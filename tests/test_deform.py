@@ -20,7 +20,9 @@ from tritex.deform import (
     small_rotation,
     smooth_warp,
 )
-from tritex.io import Material, Mesh, MeshError, load_mesh, save_glb
+from tritex.errors import MeshError
+from tritex.mesh_io import load_mesh, save_glb
+from tritex.meshdata import Material, Mesh
 from tritex.render import albedo
 
 SHAPE_CHANGES = ["aniso", "warp", "bend", "rotate"]

@@ -7,7 +7,8 @@ import yaml
 
 from conftest import REPO, run_snakemake, shared_mesh
 from tritex.cli import main
-from tritex.config import ConfigError, asset_table, resolve, validate
+from tritex.config import asset_table, resolve, validate
+from tritex.errors import ConfigError
 
 
 def run_cli(capsys, *argv):

@@ -13,7 +13,7 @@ from test_metrics import TINY_VISION, random_inception_file
 from tritex.cli import main
 from tritex.deform import make_benchmark
 from tritex.evaluate import evaluate_pair, write_table
-from tritex.io import load_mesh, save_glb
+from tritex.mesh_io import load_mesh, save_glb
 from tritex.mesh import normalize_file
 
 

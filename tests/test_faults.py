@@ -1,6 +1,6 @@
 """Faults: kill -9 mid-training and mid-write, read-only and full disks, parallel writers.
 
-What a crash leaves behind, by design (`tritex.io.atomic_path`): outputs are written to a hidden
+What a crash leaves behind, by design (`tritex.atomic.atomic_path`): outputs are written to a hidden
 temporary file beside the target, `.<name>.<random><suffix>`, and renamed over the target only
 when complete. A SIGKILL cannot run cleanup, so such a hidden temporary file may stay behind; a
 file under the final name is always either absent, the previous good one, or the new complete one.
@@ -25,7 +25,9 @@ import trimesh
 
 from conftest import DEMO, REPO, run_snakemake, tool_env
 from tritex.cli import main as cli_main
-from tritex.io import atomic_path, load_mesh, write_bytes_atomic
+from tritex.atomic import atomic_path, write_bytes_atomic
+from tritex.mesh_io import load_mesh
+from tritex.snakemake_runner import snakemake_command
 
 CLOWNFISH = DEMO / "fish" / "clownfish.glb"
 
@@ -91,7 +93,7 @@ def train_cmd(inputs: Path, out: Path) -> list[str]:
 
 
 def test_kill_9_during_training_resumes_from_the_saved_step(train_inputs, tmp_path):
-    from tritex.train import load_checkpoint
+    from tritex.checkpoint import load_checkpoint
 
     out = tmp_path / "killed" / "model.pt"
     ref = tmp_path / "straight" / "model.pt"
@@ -259,8 +261,7 @@ def test_snakemake_killed_mid_job_marks_output_incomplete_and_rerun_rebuilds(tmp
     env = tool_env() | {"TRITEX_FAULT_MARKER": str(marker),
                         "PYTHONPATH": os.pathsep.join(filter(None, [str(hook), os.environ.get("PYTHONPATH")]))}
     target = "results/normalized/clownfish.json"
-    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work),
-           "--cores", "1", target, "--configfile", str(cfg)]
+    cmd = snakemake_command(work, "--cores", "1", target, "--configfile", cfg)
     with open(tmp_path / "snakemake.log", "w") as log:
         snake = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         job_pid = None
@@ -361,7 +362,7 @@ def _write_hdf5(path):
 
 
 def _write_checkpoint(path):
-    from tritex.train import save_checkpoint
+    from tritex.checkpoint import save_checkpoint
 
     save_checkpoint(path, {"weights": torch.zeros(100_000)})
 
@@ -463,7 +464,7 @@ CONCURRENT_WRITER = textwrap.dedent(
     """
     import os, sys, time
     from pathlib import Path
-    from tritex.io import write_bytes_atomic
+    from tritex.atomic import write_bytes_atomic
 
     path, byte, size, go = sys.argv[1], sys.argv[2].encode(), int(sys.argv[3]), Path(sys.argv[4])
     data = byte * size

@@ -27,7 +27,9 @@ from tritex.features.aggregate import bilinear_cells, render_views, unproject_to
 from tritex.features.geometric import channel_names, geometric_features, vertex_areas, weld
 from tritex.features.pca import PCA, fit_pca, pca_colors
 from tritex.features.store import read_features, write_features
-from tritex.io import Mesh, MeshError, load_mesh
+from tritex.errors import MeshError
+from tritex.mesh_io import load_mesh
+from tritex.meshdata import Mesh
 
 
 def _normalized(mesh: Mesh) -> Mesh:

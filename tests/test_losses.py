@@ -4,7 +4,7 @@ import torch
 from scipy import ndimage
 
 from tritex import losses as L
-from tritex.io import MeshError
+from tritex.errors import MeshError
 
 torch.set_num_threads(1)
 H = 48
@@ -92,7 +92,7 @@ def test_gram_network_is_deterministic_and_frozen():
 
 
 def test_ssim_loss_matches_metric():
-    from tritex.metrics import masked_ssim
+    from tritex.metrics.image import masked_ssim
 
     gt, _, blurred = cases()
     m = mask()

@@ -7,16 +7,17 @@ import pytest
 import trimesh
 
 from conftest import shared_mesh
-from tritex.io import Mesh, Material, load_mesh, save_glb
+from tritex.mesh_io import load_mesh, save_glb
+from tritex.meshdata import Material, Mesh
 from tritex.mesh import (
     AugmentConfig,
     augment_file,
     augmentation_transform,
     normalize,
     normalize_file,
-    simplify,
     simplify_file,
 )
+from tritex.simplify import simplify
 from tritex.render import albedo
 
 

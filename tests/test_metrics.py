@@ -6,8 +6,11 @@ import pytest
 import torch
 from scipy import ndimage
 
-from tritex import metrics as M
-from tritex.io import MeshError
+from tritex.metrics.aggregate import average_by_category
+from tritex.metrics.colour import ciede2000, srgb_to_lab
+from tritex.metrics.image import delta_e, lab_histogram_distance, masked_psnr, masked_ssim, mean_gradient_magnitude, sharpness_ratio
+from tritex.metrics.models import clip_similarity, clip_similarity_views, frechet_distance, InceptionStem, load_clip, load_inception_stem, sifid, sifid_views
+from tritex.errors import MeshError
 
 torch.set_num_threads(1)
 
@@ -35,20 +38,20 @@ def test_psnr_known_mse_and_mask():
     mask = np.zeros((16, 16), bool)
     mask[4:12, 4:12] = True
     pred = np.where(mask[..., None], 0.1, np.ones((16, 16, 3)))  # error 0.1 inside, 1.0 outside (ignored)
-    assert M.masked_psnr(pred, gt, mask) == pytest.approx(20.0, abs=1e-9)
+    assert masked_psnr(pred, gt, mask) == pytest.approx(20.0, abs=1e-9)
     pred2 = np.where(mask[..., None], 0.01, np.ones((16, 16, 3)))
-    assert M.masked_psnr(pred2, gt, mask) == pytest.approx(40.0, abs=1e-9)
-    assert M.masked_psnr(gt, gt, mask) == math.inf
+    assert masked_psnr(pred2, gt, mask) == pytest.approx(40.0, abs=1e-9)
+    assert masked_psnr(gt, gt, mask) == math.inf
 
 
 def test_bad_inputs_raise():
     img = np.zeros((8, 8, 3))
     with pytest.raises(ValueError, match="empty"):
-        M.masked_psnr(img, img, np.zeros((8, 8), bool))
+        masked_psnr(img, img, np.zeros((8, 8), bool))
     with pytest.raises(ValueError, match="mask shape"):
-        M.masked_ssim(img, img, np.ones((8, 9), bool))
+        masked_ssim(img, img, np.ones((8, 9), bool))
     with pytest.raises(ValueError, match="one shape"):
-        M.delta_e(img, np.zeros((8, 8, 4)), np.ones((8, 8), bool))
+        delta_e(img, np.zeros((8, 8, 4)), np.ones((8, 8), bool))
 
 
 # --- SSIM ------------------------------------------------------------------------------------
@@ -57,16 +60,16 @@ def test_bad_inputs_raise():
 def test_ssim_identity_noise_and_mask():
     x = texture_image()
     mask = disk_mask()
-    assert M.masked_ssim(x, x, mask) == pytest.approx(1.0, abs=1e-9)
+    assert masked_ssim(x, x, mask) == pytest.approx(1.0, abs=1e-9)
     rng = np.random.default_rng(1)
     noise = rng.normal(size=x.shape)
-    s_small = M.masked_ssim(np.clip(x + 0.02 * noise, 0, 1), x, mask)
-    s_large = M.masked_ssim(np.clip(x + 0.2 * noise, 0, 1), x, mask)
+    s_small = masked_ssim(np.clip(x + 0.02 * noise, 0, 1), x, mask)
+    s_large = masked_ssim(np.clip(x + 0.2 * noise, 0, 1), x, mask)
     assert 1.0 > s_small > s_large
     assert s_large < 0.7
     # Pixels outside the mask never enter a window.
     outside = np.where(mask[..., None], x, rng.random(x.shape))
-    assert M.masked_ssim(outside, x, mask) == pytest.approx(1.0, abs=1e-9)
+    assert masked_ssim(outside, x, mask) == pytest.approx(1.0, abs=1e-9)
 
 
 # --- colour difference -----------------------------------------------------------------------
@@ -74,7 +77,7 @@ def test_ssim_identity_noise_and_mask():
 
 def test_srgb_to_lab_reference_values():
     # Lindbloom's calculator, sRGB D65: red, green, white.
-    lab = M.srgb_to_lab(np.array([[1.0, 0, 0], [0, 1.0, 0], [1.0, 1.0, 1.0]]))
+    lab = srgb_to_lab(np.array([[1.0, 0, 0], [0, 1.0, 0], [1.0, 1.0, 1.0]]))
     np.testing.assert_allclose(lab[0], [53.2408, 80.0925, 67.2032], atol=2e-3)
     np.testing.assert_allclose(lab[1], [87.7347, -86.1827, 83.1793], atol=2e-3)
     np.testing.assert_allclose(lab[2], [100.0, 0.0, 0.0], atol=2e-3)
@@ -94,23 +97,23 @@ def test_srgb_to_lab_reference_values():
     ],
 )
 def test_ciede2000_sharma_pairs(lab1, lab2, expected):
-    assert float(M.ciede2000(np.array(lab1), np.array(lab2))) == pytest.approx(expected, abs=1e-4)
-    assert float(M.ciede2000(np.array(lab2), np.array(lab1))) == pytest.approx(expected, abs=1e-4)
+    assert float(ciede2000(np.array(lab1), np.array(lab2))) == pytest.approx(expected, abs=1e-4)
+    assert float(ciede2000(np.array(lab2), np.array(lab1))) == pytest.approx(expected, abs=1e-4)
 
 
 def test_delta_e_identical_and_red_green():
     x = texture_image()
     mask = disk_mask()
-    assert M.delta_e(x, x, mask) == pytest.approx(0.0, abs=1e-9)
+    assert delta_e(x, x, mask) == pytest.approx(0.0, abs=1e-9)
     red = np.zeros((4, 4, 3))
     red[..., 0] = 1
     green = np.zeros((4, 4, 3))
     green[..., 1] = 1
     full = np.ones((4, 4), bool)
-    assert M.delta_e(red, green, full, "cie76") == pytest.approx(170.565, abs=0.01)
-    assert M.delta_e(red, green, full) == pytest.approx(86.608, abs=0.01)
+    assert delta_e(red, green, full, "cie76") == pytest.approx(170.565, abs=0.01)
+    assert delta_e(red, green, full) == pytest.approx(86.608, abs=0.01)
     with pytest.raises(ValueError, match="formula"):
-        M.delta_e(red, green, full, "cie94")
+        delta_e(red, green, full, "cie94")
 
 
 # --- colour histogram ------------------------------------------------------------------------
@@ -119,25 +122,25 @@ def test_delta_e_identical_and_red_green():
 def test_histogram_distance_identity_shift_and_sizes():
     x = texture_image()
     mask = disk_mask()
-    assert M.lab_histogram_distance(x, mask, x, mask) == pytest.approx(0.0, abs=1e-12)
-    assert M.lab_histogram_distance(x, mask, x, mask, method="emd") == pytest.approx(0.0, abs=1e-9)
+    assert lab_histogram_distance(x, mask, x, mask) == pytest.approx(0.0, abs=1e-12)
+    assert lab_histogram_distance(x, mask, x, mask, method="emd") == pytest.approx(0.0, abs=1e-9)
     small = np.clip(x * np.array([1.0, 0.9, 0.9]), 0, 1)
     large = np.clip(x * np.array([1.0, 0.4, 0.4]), 0, 1)
     for method in ("chi2", "emd"):
-        d_small = M.lab_histogram_distance(small, mask, x, mask, method=method)
-        d_large = M.lab_histogram_distance(large, mask, x, mask, method=method)
+        d_small = lab_histogram_distance(small, mask, x, mask, method=method)
+        d_large = lab_histogram_distance(large, mask, x, mask, method=method)
         assert 0 < d_small < d_large, method
     # Disjoint colours -> chi2 is 1; images of different sizes are comparable.
     red = np.zeros((10, 10, 3))
     red[..., 0] = 1
     blue = np.zeros((20, 30, 3))
     blue[..., 2] = 1
-    d = M.lab_histogram_distance(red, np.ones((10, 10), bool), blue, np.ones((20, 30), bool))
+    d = lab_histogram_distance(red, np.ones((10, 10), bool), blue, np.ones((20, 30), bool))
     assert d == pytest.approx(1.0)
     # Same colour distribution at another resolution: 0.
     big = np.kron(x, np.ones((2, 2, 1)))
     big_mask = np.kron(mask, np.ones((2, 2))).astype(bool)
-    assert M.lab_histogram_distance(big, big_mask, x, mask) == pytest.approx(0.0, abs=1e-12)
+    assert lab_histogram_distance(big, big_mask, x, mask) == pytest.approx(0.0, abs=1e-12)
 
 
 # --- sharpness -------------------------------------------------------------------------------
@@ -146,13 +149,13 @@ def test_histogram_distance_identity_shift_and_sizes():
 def test_sharpness_ratio_blur_identity_and_silhouette():
     x = texture_image()
     mask = disk_mask()
-    assert M.sharpness_ratio(x, x, mask) == pytest.approx(1.0)
+    assert sharpness_ratio(x, x, mask) == pytest.approx(1.0)
     blurred = ndimage.gaussian_filter(x, (1.5, 1.5, 0))
-    assert M.sharpness_ratio(blurred, x, mask) < 0.7
+    assert sharpness_ratio(blurred, x, mask) < 0.7
     # A flat colour inside the mask against a contrasting background has no interior gradient.
     flat = np.where(mask[..., None], 0.8, np.zeros((48, 48, 3)))
-    assert M.mean_gradient_magnitude(flat, mask) == 0.0
-    assert math.isnan(M.sharpness_ratio(x, flat, mask))
+    assert mean_gradient_magnitude(flat, mask) == 0.0
+    assert math.isnan(sharpness_ratio(x, flat, mask))
 
 
 # --- category averaging ----------------------------------------------------------------------
@@ -165,7 +168,7 @@ def test_average_by_category_differs_from_pooled_mean():
         {"category": "fish", "sifid": 1.0, "clip": 0.9},
         {"category": "bed", "sifid": 4.0, "clip": 0.5},
     ]
-    out = M.average_by_category(rows, ["sifid", "clip"])
+    out = average_by_category(rows, ["sifid", "clip"])
     assert out["per_category"]["fish"] == {"sifid": 1.0, "clip": pytest.approx(0.9), "n": 3}
     assert out["per_category"]["bed"]["sifid"] == 4.0
     assert out["overall"]["sifid"] == pytest.approx(2.5)  # pooled mean would be 1.75
@@ -178,14 +181,14 @@ def test_average_by_category_nan_and_errors():
         {"category": "a", "s": 2.0},
         {"category": "b", "s": math.nan},
     ]
-    out = M.average_by_category(rows, ["s"])
+    out = average_by_category(rows, ["s"])
     assert out["per_category"]["a"]["s"] == 2.0
     assert math.isnan(out["per_category"]["b"]["s"])
     assert out["overall"]["s"] == 2.0
     with pytest.raises(ValueError, match="lacks"):
-        M.average_by_category([{"category": "a"}], ["s"])
+        average_by_category([{"category": "a"}], ["s"])
     with pytest.raises(ValueError, match="category"):
-        M.average_by_category([{"s": 1.0}], ["s"])
+        average_by_category([{"s": 1.0}], ["s"])
 
 
 # --- SIFID -----------------------------------------------------------------------------------
@@ -194,7 +197,7 @@ def test_average_by_category_nan_and_errors():
 def random_inception_file(tmp_path, dims=192):
     """A random-init stem saved like a torchvision inception_v3 state dict (plus an unrelated key)."""
     torch.manual_seed(0)
-    stem = M.InceptionStem(dims)
+    stem = InceptionStem(dims)
     with torch.no_grad():
         for name, buf in stem.named_buffers():
             if name.endswith("running_mean"):
@@ -210,7 +213,7 @@ def random_inception_file(tmp_path, dims=192):
 
 def test_inception_stem_loads_torchvision_names(tmp_path):
     path, reference = random_inception_file(tmp_path)
-    stem = M.load_inception_stem(path, dims=64)
+    stem = load_inception_stem(path, dims=64)
     ref = reference.state_dict()
     for k, v in stem.state_dict().items():
         assert torch.equal(v, ref[k]), k
@@ -218,40 +221,40 @@ def test_inception_stem_loads_torchvision_names(tmp_path):
     assert "Conv2d_2b_3x3.bn.running_var" in stem.state_dict()
     x = torch.rand(1, 3, 40, 40)
     assert stem(x).shape == (1, 64, 73, 73)
-    assert M.load_inception_stem(path, dims=192)(x).shape == (1, 192, 35, 35)
+    assert load_inception_stem(path, dims=192)(x).shape == (1, 192, 35, 35)
 
 
 def test_inception_stem_errors(tmp_path):
     with pytest.raises(MeshError, match="inception_v3_google-0cc3c7bd.pth"):
-        M.load_inception_stem(tmp_path / "missing.pth")
+        load_inception_stem(tmp_path / "missing.pth")
     with pytest.raises(ValueError, match="inception_weights"):
-        M.load_inception_stem(None)
+        load_inception_stem(None)
     garbage = tmp_path / "garbage.pth"
     garbage.write_bytes(b"not a checkpoint")
     with pytest.raises(MeshError, match="cannot read") as err:
-        M.load_inception_stem(garbage)
+        load_inception_stem(garbage)
     assert "\n" not in str(err.value)
     bad = tmp_path / "bad.pth"
     torch.save({"Conv2d_1a_3x3.conv.weight": torch.zeros(32, 3, 3, 3)}, bad)
     with pytest.raises(MeshError, match="lacks"):
-        M.load_inception_stem(bad)
+        load_inception_stem(bad)
 
 
 def test_sifid_orders_differences(tmp_path):
     path, _ = random_inception_file(tmp_path, dims=64)
-    stem = M.load_inception_stem(path)
+    stem = load_inception_stem(path)
     x = texture_image(0)
     rng = np.random.default_rng(3)
     slight = np.clip(x + 0.01 * rng.normal(size=x.shape), 0, 1)
     other = texture_image(7)[::-1] ** 2
-    d_same = M.sifid(x, x, stem)
-    d_slight = M.sifid(x, slight, stem)
-    d_other = M.sifid(x, other, stem)
+    d_same = sifid(x, x, stem)
+    d_slight = sifid(x, slight, stem)
+    d_other = sifid(x, other, stem)
     assert abs(d_same) < 1e-6 * d_other
     assert 0 < d_slight < d_other
     mask = disk_mask()
-    views = M.sifid_views([x, x], [x, other], stem, masks_a=[mask, mask], masks_b=[mask, mask])
-    assert views == pytest.approx(0.5 * M.sifid(x, other, stem, mask, mask), rel=1e-6, abs=1e-9)
+    views = sifid_views([x, x], [x, other], stem, masks_a=[mask, mask], masks_b=[mask, mask])
+    assert views == pytest.approx(0.5 * sifid(x, other, stem, mask, mask), rel=1e-6, abs=1e-9)
 
 
 def test_frechet_distance_of_gaussians():
@@ -259,7 +262,7 @@ def test_frechet_distance_of_gaussians():
     s1 = np.diag([1.0, 4.0, 9.0])
     s2 = np.diag([4.0, 4.0, 1.0])
     # |mu1-mu2|^2 + sum (sqrt(a) - sqrt(b))^2 for diagonal covariances.
-    assert M.frechet_distance(mu1, s1, mu2, s2) == pytest.approx(9.0 + 1.0 + 0.0 + 4.0)
+    assert frechet_distance(mu1, s1, mu2, s2) == pytest.approx(9.0 + 1.0 + 0.0 + 4.0)
 
 
 # --- CLIP ------------------------------------------------------------------------------------
@@ -281,12 +284,12 @@ def test_clip_similarity_full_model(tmp_path):
     )
     model = CLIPModel(config)
     model.save_pretrained(tmp_path)
-    clip = M.load_clip(tmp_path)
+    clip = load_clip(tmp_path)
     assert (clip.resize, clip.crop) == (32, (32, 32))
     x = texture_image(0)
     y = texture_image(5)[:, ::-1]
-    assert M.clip_similarity(x, x, clip) == pytest.approx(1.0, abs=1e-5)
-    s = M.clip_similarity(x, y, clip)
+    assert clip_similarity(x, x, clip) == pytest.approx(1.0, abs=1e-5)
+    s = clip_similarity(x, y, clip)
     assert -1.0 <= s <= 1.0 and s < 1.0 - 1e-4
     # Same embedding as the model's own forward pass on the same pixels.
     pixels = torch.rand(1, 3, 32, 32)
@@ -299,7 +302,7 @@ def test_clip_similarity_full_model(tmp_path):
     # Masked renders are composited on white: what lies outside the mask does not matter.
     mask = disk_mask()
     noisy_bg = np.where(mask[..., None], x, np.random.default_rng(0).random(x.shape))
-    assert M.clip_similarity(x, noisy_bg, clip, mask, mask) == pytest.approx(1.0, abs=1e-5)
+    assert clip_similarity(x, noisy_bg, clip, mask, mask) == pytest.approx(1.0, abs=1e-5)
 
 
 def test_clip_vision_model_with_preprocessor_config(tmp_path):
@@ -312,22 +315,22 @@ def test_clip_vision_model_with_preprocessor_config(tmp_path):
         json.dumps({"size": {"shortest_edge": 40}, "crop_size": {"height": 32, "width": 32},
                     "image_mean": [0.5, 0.5, 0.5], "image_std": [0.25, 0.25, 0.25]})
     )
-    clip = M.load_clip(tmp_path)
+    clip = load_clip(tmp_path)
     assert (clip.resize, clip.crop, clip.mean, clip.std) == (40, (32, 32), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25))
     x = texture_image(1)
-    views = M.clip_similarity_views([x, x], [x, texture_image(2)], clip)
+    views = clip_similarity_views([x, x], [x, texture_image(2)], clip)
     assert -1.0 <= views < 1.0
-    assert M.clip_similarity(x, x, clip) == pytest.approx(1.0, abs=1e-5)
+    assert clip_similarity(x, x, clip) == pytest.approx(1.0, abs=1e-5)
 
 
 def test_clip_errors(tmp_path):
     with pytest.raises(MeshError, match="clip_weights"):
-        M.load_clip(tmp_path / "nowhere")
+        load_clip(tmp_path / "nowhere")
     with pytest.raises(ValueError, match="clip_weights"):
-        M.load_clip(None)
+        load_clip(None)
     from transformers import ViTConfig, ViTModel
 
     ViTModel(ViTConfig(hidden_size=16, num_hidden_layers=1, num_attention_heads=2, intermediate_size=32,
                        image_size=16, patch_size=8)).save_pretrained(tmp_path / "vit")
     with pytest.raises(MeshError, match="not a CLIP model"):
-        M.load_clip(tmp_path / "vit")
+        load_clip(tmp_path / "vit")

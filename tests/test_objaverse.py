@@ -11,7 +11,8 @@ import pytest
 import yaml
 
 from tritex import objaverse as ov
-from tritex.config import ConfigError, asset_table, resolve, validate
+from tritex.config import asset_table, resolve, validate
+from tritex.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = REPO / "config" / "paper_benchmark.yaml"

@@ -8,7 +8,8 @@ import trimesh
 from scipy.ndimage import map_coordinates
 
 from tritex.cameras import Camera, eval_views, fibonacci_views, random_views
-from tritex.io import Material, Mesh, load_mesh
+from tritex.mesh_io import load_mesh
+from tritex.meshdata import Material, Mesh
 from tritex.render import (
     RayCaster,
     albedo,

@@ -11,7 +11,8 @@ from PIL import Image
 
 from tritex.features import FeatureConfig, feature_attrs
 from tritex.features.store import write_features
-from tritex.io import MeshError, load_mesh
+from tritex.errors import MeshError
+from tritex.mesh_io import load_mesh
 from tritex.report import (
     asset_sheet,
     build_gallery,

@@ -11,7 +11,8 @@ import trimesh
 
 from conftest import DEMO, REPO
 from tritex import scene as sc
-from tritex.io import MeshError, load_mesh, save_glb
+from tritex.errors import MeshError
+from tritex.mesh_io import load_mesh, save_glb
 
 FARM = DEMO / "scenes" / "farm.glb"
 RULES = [("cow*", "quadrupeds", "spot"), ("fish_*", "fish", "blub")]

@@ -17,7 +17,6 @@ import re
 import shutil
 import socket
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ import trimesh
 import yaml
 
 from conftest import REPO, run_snakemake, tool_env
+from tritex.snakemake_runner import snakemake_command
 from test_cluster import SLURM_PROFILE, TRANSFER, assert_same_weights, checkpoint, tiny_project
 
 pytestmark = pytest.mark.slow
@@ -104,8 +104,7 @@ def slurm_profile(root: Path) -> Path:
 
 
 def snakemake_slurm(work: Path, profile: Path, target: str) -> list[str]:
-    return [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work), target,
-            "--workflow-profile", str(profile), "--configfile", str(work / "config.yaml")]
+    return snakemake_command(work, target, "--workflow-profile", profile, "--configfile", work / "config.yaml")
 
 
 def run_id_of(proc: subprocess.CompletedProcess) -> str:

@@ -10,7 +10,8 @@ from conftest import shared_mesh
 from tritex.features import FeatureConfig, extract_features, feature_attrs
 from tritex.features.store import read_features, write_features
 from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file
-from tritex.train import TrainConfig, load_checkpoint, picture_paths, train
+from tritex.checkpoint import load_checkpoint
+from tritex.train import TrainConfig, picture_paths, train
 from tritex.features import settings_json as feature_settings_json
 from tritex.transfer import LoadedModel, load_model, nn_field
 
@@ -28,7 +29,7 @@ def prepare(tmp, rel="fish/quaternius_fish3.glb", variants=1):
         augment_file(tmp / "s.glb", tmp / f"a{k}.glb", tmp / f"a{k}.json", k, AugmentConfig())
         meshes.append((tmp / f"a{k}.glb", tmp / f"f{k + 1}.h5"))
         transforms.append(tmp / f"a{k}.json")
-    from tritex.io import load_mesh
+    from tritex.mesh_io import load_mesh
 
     for glb, h5 in meshes:
         m = load_mesh(glb)

@@ -13,7 +13,8 @@ from conftest import shared_mesh
 from test_train import MODEL_SECTION, prepare, small_config
 from tritex.bake import validate_gltf, ValidatorMissing
 from tritex.evaluate import evaluate_pair
-from tritex.io import MeshError, load_mesh
+from tritex.errors import MeshError
+from tritex.mesh_io import load_mesh
 from tritex.mesh import normalize_file, simplify_file
 from tritex.train import train
 from tritex.transfer import BakeSettings, load_model, transfer_one, transfer_raw

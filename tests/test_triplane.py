@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from tritex import triplane as tp
-from tritex.io import MeshError, load_mesh
+from tritex.errors import MeshError
+from tritex.mesh_io import load_mesh
 
 SPOT = Path(__file__).resolve().parents[1] / "resources" / "meshes" / "quadrupeds" / "spot_cow.glb"
 

@@ -12,8 +12,8 @@ import yaml
 from conftest import DEMO
 from test_hostile import TET_F, TET_V, glb_bytes, split_glb
 from tritex.cli import main
-from tritex.io import MeshError
-from tritex.train import CHECKPOINT_FORMAT, load_checkpoint, read_checkpoint
+from tritex.errors import CheckpointError, MeshError
+from tritex.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, read_checkpoint
 
 
 def run_cli(capsys, *argv):
@@ -56,9 +56,10 @@ def test_malicious_partial_checkpoint_is_ignored_without_running(tmp_path):
     """The resume path reads the partial checkpoint through the same loader."""
     marker = tmp_path / "pwned"
     evil = malicious_checkpoint(tmp_path / "model.partial.pt", marker)
-    with pytest.raises(MeshError, match="refused to load model checkpoint") as info:
+    with pytest.raises(CheckpointError, match="refused to load model checkpoint") as info:
         read_checkpoint(evil)
     assert info.value.path == str(evil)
+    assert not isinstance(info.value, MeshError)  # a checkpoint is not a mesh
     assert not marker.exists()
 
 
@@ -80,16 +81,16 @@ def test_object_arrays_are_refused(tmp_path):
     import numpy as np
 
     torch.save({"format": CHECKPOINT_FORMAT, "x": np.array([{"a": 1}], dtype=object)}, tmp_path / "obj.pt")
-    with pytest.raises(MeshError, match="refused to load model checkpoint"):
+    with pytest.raises(CheckpointError, match="refused to load model checkpoint"):
         load_checkpoint(tmp_path / "obj.pt")
 
 
 def test_foreign_checkpoint_says_how_to_regenerate(tmp_path):
     torch.save({"state_dict": {}}, tmp_path / "other.pt")
-    with pytest.raises(MeshError, match=r"not a tritex model checkpoint.*regenerate it with `tritex train`"):
+    with pytest.raises(CheckpointError, match=r"not a tritex model checkpoint.*regenerate it with `tritex train`"):
         load_checkpoint(tmp_path / "other.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a zip or a pickle")
-    with pytest.raises(MeshError, match=r"cannot read model checkpoint.*regenerate"):
+    with pytest.raises(CheckpointError, match=r"cannot read model checkpoint.*regenerate"):
         load_checkpoint(tmp_path / "junk.pt")
 
 
@@ -137,7 +138,8 @@ def test_every_name_key_uses_the_one_schema_pattern():
 @pytest.mark.parametrize("key", NAME_KEYS)
 @pytest.mark.parametrize("name", HOSTILE_NAMES)
 def test_hostile_names_are_refused_in_every_name_key(key, name):
-    from tritex.config import ConfigError, validate
+    from tritex.config import validate
+    from tritex.errors import ConfigError
 
     validate(config_with_name(key, "fine_name.v2-1"))  # control: the same place takes a plain name
     with pytest.raises(ConfigError, match=r"name .* is not allowed \(names are letters"):
@@ -274,7 +276,8 @@ def no_parsing(monkeypatch):
 
 
 def test_many_images_of_one_big_png_are_refused_from_headers(tmp_path, no_parsing):
-    from tritex.io import Limits, load_mesh
+    from tritex.mesh_io import load_mesh
+    from tritex.safe_load import Limits
 
     (tmp_path / "big.png").write_bytes(tiny_png(4096))
     src = hostile_glb(tmp_path / "eight.glb", images=8, image_uri="big.png")
@@ -286,7 +289,8 @@ def test_many_images_of_one_big_png_are_refused_from_headers(tmp_path, no_parsin
 
 
 def test_pixel_cap_counts_what_is_kept_and_passes_within_it(tmp_path):
-    from tritex.io import Limits, load_mesh
+    from tritex.mesh_io import load_mesh
+    from tritex.safe_load import Limits
 
     (tmp_path / "small.png").write_bytes(tiny_png(64))
     src = hostile_glb(tmp_path / "two.glb", images=2, image_uri="small.png")
@@ -297,7 +301,8 @@ def test_pixel_cap_counts_what_is_kept_and_passes_within_it(tmp_path):
 
 
 def test_image_count_cap(tmp_path, no_parsing):
-    from tritex.io import Limits, load_mesh
+    from tritex.mesh_io import load_mesh
+    from tritex.safe_load import Limits
 
     (tmp_path / "small.png").write_bytes(tiny_png(4))
     src = hostile_glb(tmp_path / "many.glb", images=12, image_uri="small.png")
@@ -306,7 +311,8 @@ def test_image_count_cap(tmp_path, no_parsing):
 
 
 def test_instanced_faces_are_counted_from_the_header(tmp_path, no_parsing):
-    from tritex.io import Limits, load_mesh
+    from tritex.mesh_io import load_mesh
+    from tritex.safe_load import Limits
 
     src = hostile_glb(tmp_path / "herd.glb", instances=600)  # 2 faces each: 1,200 after expansion
     with pytest.raises(MeshError, match=r"has 1,200 faces once its instances are expanded, over the cap of 1,000 \(limits.max_faces\)"):
@@ -316,7 +322,8 @@ def test_instanced_faces_are_counted_from_the_header(tmp_path, no_parsing):
 
 
 def test_instanced_faces_within_the_cap_load_every_instance(tmp_path):
-    from tritex.io import Limits, load_mesh
+    from tritex.mesh_io import load_mesh
+    from tritex.safe_load import Limits
 
     mesh = load_mesh(hostile_glb(tmp_path / "herd.glb", instances=40), Limits(max_faces=80))
     assert len(mesh.faces) == 80
@@ -385,7 +392,8 @@ def test_a_huge_unreferenced_vertex_does_not_spoil_the_mesh(tmp_path):
 
 
 def test_a_material_naming_a_missing_texture_warns(tmp_path):
-    from tritex.io import MeshWarning, load_mesh
+    from tritex.errors import MeshWarning
+    from tritex.mesh_io import load_mesh
 
     (tmp_path / "small.png").write_bytes(tiny_png(4))
     src = edit_glb(hostile_glb(tmp_path / "dangling.glb", images=1, image_uri="small.png"),

@@ -12,7 +12,7 @@ import trimesh
 import yaml
 
 from conftest import DEMO, REPO, run_snakemake, tool_env
-from tritex.io import load_mesh
+from tritex.mesh_io import load_mesh
 
 TINY = {
     "simplify": {"faces": 400},

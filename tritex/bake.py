@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import Material, Mesh, save_glb
+from .mesh_io import save_glb
+
+from .meshdata import Material, Mesh
 from .mesh import transformed
 from .progress import stage_bar
 from .render import srgb_to_linear

@@ -47,7 +47,8 @@ def _normalize(p):
                    help="over a cap: refuse the asset, or decimate geometry / downsample textures with a warning")
 
     def run(a):
-        from .io import Limits, display_path
+        from .errors import display_path
+        from .safe_load import Limits
         from .mesh import normalize_file
 
         limits = Limits(a.max_faces, a.max_texture_size, a.max_file_mb, a.on_exceed, a.max_texture_pixels, a.max_images,
@@ -98,7 +99,7 @@ def _settings(text: str) -> dict:
     """`--settings` as config sections: a JSON object, else a one-line error naming the option."""
     import json
 
-    from .config import ConfigError
+    from .errors import ConfigError
 
     try:
         value = json.loads(text)
@@ -133,8 +134,8 @@ def _features(p):
 
     def run(a):
         from .features import FeatureConfig, extract_to_file
-        from .io import load_mesh
-        from .train import pick_device
+        from .mesh_io import load_mesh
+        from .device import pick_device
 
         cfg = FeatureConfig(backends=a.backend or ["geometric"], weights=_key_values(a.weights), views=a.views,
                             view_size=a.view_size, seed=a.seed, device=str(pick_device(a.device)))
@@ -476,8 +477,8 @@ def _evaluate_pair(p):
 
     def run(a):
         from .evaluate import evaluate_pair
-        from .io import write_json_atomic
-        from .train import pick_device
+        from .atomic import write_json_atomic
+        from .device import pick_device
 
         row = evaluate_pair(a.source, a.result, a.frame, a.gt, a.size, a.inception, a.clip, str(pick_device(a.device)))
         category, source, target, method = a.label
@@ -498,7 +499,7 @@ def _evaluate(p):
         import json
 
         from .evaluate import METRIC_COLUMNS, markdown_table, write_table
-        from .io import write_bytes_atomic
+        from .atomic import write_bytes_atomic
 
         rows = [json.loads(open(path).read()) for path in a.pairs]
         table = write_table(rows, a.metrics, a.summary)
@@ -555,7 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from .config import ConfigError
-    from .io import MeshError, WriteError
+    from .errors import CheckpointError, MeshError, WriteError
 
     import warnings
 
@@ -567,7 +568,7 @@ def main(argv=None) -> int:
                 f"tritex {args.command}: warning: {message}", file=sys.stderr
             )
             args.run(args)
-    except (MeshError, ConfigError) as exc:
+    except (MeshError, CheckpointError, ConfigError) as exc:
         print(f"tritex {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except WriteError as exc:

@@ -11,6 +11,10 @@ import fnmatch
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .errors import ConfigError
+from .gltf_header import glob_matches_a_node, mesh_node_names, read_header
+from .objaverse import is_objaverse, objaverse_uid, resolve_asset_path
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 SCHEMA_PATH = PACKAGE_DIR.parent / "workflow" / "schemas" / "config.schema.yaml"
 
@@ -73,10 +77,6 @@ SECTIONS = ("simplify", "augment", "features", "triplane", "model", "train", "ba
 # scenes, scene parts). No '/' and never '.' or '..', so no name can lead outside results/.
 NAME = r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}"
 NAME_RULE = "letters, digits, '_', '.' and '-', starting with a letter, digit or '_', at most 128 characters"
-
-
-class ConfigError(ValueError):
-    """A config problem, reported before any job runs."""
 
 
 def _format_path(parts) -> str:
@@ -154,8 +154,6 @@ def asset_table(config: dict, base_dir: Path | str = ".", check_files: bool = Tr
     An `objaverse:<uid>` value stands for OBJAVERSE_CACHE/<uid>.glb, fetched by a rule, so it is
     not required to exist yet.
     """
-    from .objaverse import is_objaverse, objaverse_uid, resolve_asset_path
-
     base_dir = Path(base_dir)
     table: dict[str, AssetSpec] = {}
     for cat, spec in (config.get("categories") or {}).items():
@@ -217,8 +215,6 @@ def unmatched_scene_globs(config: dict, assignments: dict) -> list[str]:
 
     A warning, not an error: the scene is still stylized for the globs that do match.
     """
-    from .gltf_header import glob_matches_a_node, mesh_node_names, read_header
-
     out = []
     for scene, rules in assignments.items():
         path = config["scenes"][scene]["file"]

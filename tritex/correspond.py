@@ -359,7 +359,7 @@ def write_map(path, dense: DenseMap, attrs: dict | None = None) -> None:
 
     import h5py
 
-    from .io import atomic_path
+    from .atomic import atomic_path
 
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
@@ -383,7 +383,7 @@ def read_map(path) -> DenseMap:
 
     import h5py
 
-    from .io import MeshError
+    from .errors import MeshError
 
     try:
         with h5py.File(path, "r") as f:

@@ -7,7 +7,7 @@ functions of position, so vertices split along UV or colour seams move identical
 surface never tears. `remesh` is the exception that changes the tessellation; it re-samples
 the appearance at the new vertices instead.
 
-All functions take and return `tritex.io.Mesh` and are deterministic for a given seed.
+All functions take and return `tritex.meshdata.Mesh` and are deterministic for a given seed.
 `make_benchmark` writes the targets in the pipeline's normalized frame (see `renormalize`).
 """
 
@@ -20,8 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import Mesh, MeshError, load_mesh, save_glb, write_json_atomic
-from .mesh import clean, normalization_transform, transformed
+from .atomic import write_json_atomic
+
+from .errors import MeshError
+
+from .mesh_io import load_mesh, save_glb
+
+from .meshdata import Mesh
+from .mesh import normalization_transform, transformed
+from .simplify import clean
 
 # Edge midpoints in `remesh` slide to a random point in this fraction range of their edge.
 SLIDE_RANGE = (0.3, 0.7)

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cameras import eval_views
-from .io import Mesh
-from .metrics import delta_e, lab_histogram_distance, masked_psnr, masked_ssim, sharpness_ratio
+from .meshdata import Mesh
+from .metrics.image import delta_e, lab_histogram_distance, masked_psnr, masked_ssim, sharpness_ratio
 from .render import RayCaster, albedo, gbuffer
 
 
@@ -89,8 +89,7 @@ def evaluate_field(gt_mesh: Mesh, color_fn, size: int = 256, source_views: ViewS
 
 def in_frame(mesh: Mesh, frame_json) -> Mesh:
     """A result or ground truth (written in the target's original frame) moved to its normalized frame."""
-    from .mesh import transformed
-    from .train import read_transform
+    from .mesh import read_transform, transformed
 
     return transformed(mesh, read_transform(frame_json)) if frame_json else mesh
 
@@ -110,7 +109,7 @@ def evaluate_pair(
     The source is its normalized GLB; the result and the optional ground truth are in the
     target's original frame and are brought back with the target's normalization JSON.
     """
-    from .io import load_mesh
+    from .mesh_io import load_mesh
 
     source = render_views(load_mesh(source_glb), size)
     result = render_views(in_frame(load_mesh(result_glb), frame_json), size)
@@ -118,12 +117,12 @@ def evaluate_pair(
     s, sm = pooled(source.images, source.masks)
     row = {"hist_to_source": lab_histogram_distance(p, pm, s, sm)}
     if inception_weights:
-        from .metrics import load_inception_stem, sifid_views
+        from .metrics.models import load_inception_stem, sifid_views
 
         stem = load_inception_stem(inception_weights, device=device)
         row["sifid"] = sifid_views(list(source.images), list(result.images), stem, list(source.masks), list(result.masks))
     if clip_weights:
-        from .metrics import clip_similarity_views, load_clip
+        from .metrics.models import clip_similarity_views, load_clip
 
         clip = load_clip(clip_weights, device=device)
         row["clip"] = clip_similarity_views(list(source.images), list(result.images), clip, list(source.masks), list(result.masks))
@@ -143,8 +142,8 @@ def write_table(rows: list[dict], metrics_csv, summary_csv) -> dict:
     import csv
     import io
 
-    from .io import write_bytes_atomic
-    from .metrics import average_by_category
+    from .atomic import write_bytes_atomic
+    from .metrics.aggregate import average_by_category
 
     keys = [k for k in METRIC_COLUMNS if any(k in r for r in rows)]
     head = ["category", "source", "target", "method"]

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from tritex.io import MeshError
+from tritex.errors import MeshError
 
 APPEARANCE_LOSSES = ("none", "gradient", "ssim", "gram", "splice")
 
@@ -100,7 +100,7 @@ def ssim_map(pred, gt, m, sigma: float = 1.5):
     """Per-pixel, per-channel SSIM (K1 0.01, K2 0.03, range 1) with mask-normalised windows.
 
     Local means and (co)variances are Gaussian-weighted averages over masked pixels only, the
-    same definition as `tritex.metrics.masked_ssim`.
+    same definition as `tritex.metrics.image.masked_ssim`.
     """
     radius = int(3.5 * sigma + 0.5)
     weight = _gaussian_blur(m, sigma, radius).clamp(min=1e-6)

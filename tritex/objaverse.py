@@ -19,7 +19,8 @@ import shutil
 from pathlib import Path
 from typing import Callable, Iterable
 
-from .config import ConfigError
+from .atomic import atomic_path
+from .errors import ConfigError
 
 PREFIX = "objaverse:"
 DEFAULT_CACHE = "resources/objaverse"
@@ -110,8 +111,6 @@ def _is_glb(path: Path) -> bool:
 
 
 def _copy_into_cache(src: Path, dest: Path) -> None:
-    from .io import atomic_path
-
     with atomic_path(dest) as tmp:
         shutil.copyfile(src, tmp)
 

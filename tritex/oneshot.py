@@ -10,12 +10,12 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import sys
 from pathlib import Path
 
-from .config import PACKAGE_DIR, ConfigError
-from .io import MeshError, atomic_path
+from .atomic import atomic_path
+from .errors import ConfigError, MeshError
 from .progress import Follower
+from .snakemake_runner import SNAKEFILE, snakemake_command
 from .supervise import exclusive_use, failure_message, run_workflow, unlock_if_stale
 
 CATEGORY = "run"
@@ -61,9 +61,8 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = "cpu"
             raise MeshError(p, "file not found")
     out_dir = Path(os.path.abspath(out_dir))
     out_dir.mkdir(parents=True, exist_ok=True)
-    snakefile = PACKAGE_DIR.parent / "Snakefile"
-    if not snakefile.is_file():
-        raise ConfigError(f"{snakefile}: the workflow is not next to the package; run tritex from its repository checkout")
+    if not SNAKEFILE.is_file():
+        raise ConfigError(f"{SNAKEFILE}: the workflow is not next to the package; run tritex from its repository checkout")
     config = oneshot_config(source, targets, method, preset)
     for key, value in (overrides or {}).items():
         if key in ("categories", "preset"):
@@ -76,10 +75,7 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = "cpu"
         tmp.write_text(yaml.safe_dump(config, sort_keys=False))
     src_name = next(iter(config["categories"][CATEGORY]["sources"]))
     wanted = {n: out_dir / "results" / "transfer" / CATEGORY / src_name / f"{n}.glb" for n in config["categories"][CATEGORY]["targets"]}
-    base = [
-        sys.executable, "-m", "snakemake", "--snakefile", str(snakefile), "--directory", str(out_dir),
-        "--configfile", str(config_path), "--profile", "none", "--workflow-profile", "none",
-    ]
+    base = snakemake_command(out_dir, "--configfile", config_path, "--profile", "none", "--workflow-profile", "none")
     targets = [str(p.relative_to(out_dir)) for p in wanted.values()]
     with exclusive_use(out_dir) as lock:
         follower = Follower(out_dir / "results" / "logs" / "tritex-run.log")  # only once the folder is ours

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tritex.cameras import Camera
-from tritex.io import Mesh
+from tritex.meshdata import Mesh
 
 # Grey used in previews for meshes that carry no appearance, in display sRGB.
 PREVIEW_GREY = 0.7

@@ -17,7 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from tritex.cameras import Camera, look_from
-from tritex.io import Mesh, MeshError, atomic_path, load_mesh, write_bytes_atomic
+from tritex.atomic import atomic_path, write_bytes_atomic
+from tritex.errors import MeshError
+from tritex.mesh_io import load_mesh
+from tritex.meshdata import Mesh
 
 FOV_DEG = 30.0
 MARGIN = 1.15  # camera distance over the tightest fit, so silhouettes do not touch the border

@@ -26,7 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from .gltf_header import read_header
-from .io import MeshError, _piece_from_trimesh, load_trimesh_scene, merge, save_glb, write_bytes_atomic, write_json_atomic
+from .atomic import write_bytes_atomic, write_json_atomic
+from .errors import MeshError
+from .mesh_io import load_trimesh_scene, piece_from_trimesh, save_glb
+from .meshdata import merge
 
 MANIFEST_VERSION = 1
 PART_ID_MAX = 64
@@ -257,7 +260,7 @@ def extract_part(scene_path, geometry_name: str, out_glb) -> None:
     """
     scene = load_scene(scene_path)
     inst = _instance_of_geometry(scene, scene_path, geometry_name)
-    pieces = [_piece_from_trimesh(scene.geometry[g], path=scene_path)[0] for g in inst.geometries]
+    pieces = [piece_from_trimesh(scene.geometry[g], path=scene_path)[0] for g in inst.geometries]
     save_glb(merge(pieces), out_glb)
 
 

@@ -20,7 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-from .config import ConfigError
+from .errors import ConfigError
+from .snakemake_runner import tool_env
 
 # Set for the child: the Snakefile then reads no config.yaml of the folder, only --configfile.
 ONLY_CONFIGFILE = "TRITEX_ONLY_CONFIGFILE"
@@ -29,10 +30,7 @@ STOP_GRACE_S = 30.0  # how long a stopped Snakemake may take to cancel its jobs 
 
 
 def child_env() -> dict:
-    env = dict(os.environ)
-    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
-    env[ONLY_CONFIGFILE] = "1"
-    return env
+    return tool_env(**{ONLY_CONFIGFILE: "1"})
 
 
 @contextlib.contextmanager

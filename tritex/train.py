@@ -10,9 +10,7 @@ the network cannot memorise absolute positions.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
-import re
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -25,15 +23,17 @@ from . import __version__
 from .cameras import random_views
 from .features.pca import PCA, fit_pca
 from .features.store import read_features
-from .io import MeshError, atomic_path, load_mesh, write_bytes_atomic
+from .atomic import atomic_path
+from .checkpoint import CHECKPOINT_FORMAT, read_checkpoint, save_checkpoint
+from .device import pick_device
+from .errors import CheckpointError, MeshError
+from .mesh_io import load_mesh
 from .losses import make_appearance_loss, masked_mse
-from .mesh import apply_transform, rotation_matrix
+from .mesh import apply_transform, read_transform, rotation_matrix
 from .model import ModelConfig, TriTexNet, param_groups
+from .nn_reference import nn_reference
 from .render import RayCaster, albedo, gbuffer
 from .triplane import BOUND, PlaneCaster, pe_channels, project
-
-CHECKPOINT_FORMAT = "tritex-model/1"
-
 
 @dataclass
 class TrainConfig:
@@ -79,21 +79,6 @@ class TrainConfig:
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
-def pick_device(name: str) -> torch.device:
-    """'auto' takes the GPU the scheduler gave this job (CUDA_VISIBLE_DEVICES), else the CPU.
-
-    Under Slurm a job that was given no GPU gets the CPU even where the node's GPUs are visible
-    (clusters without device constraints), so it never takes a GPU another job owns.
-    """
-    import os
-
-    if name == "auto":
-        if os.environ.get("SLURM_JOB_ID") and not os.environ.get("CUDA_VISIBLE_DEVICES"):
-            return torch.device("cpu")
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
 # ---------------------------------------------------------------------------------------------
 # data
 
@@ -137,18 +122,6 @@ class Variant:
     features: np.ndarray  # (V, dims) after PCA
     transform: np.ndarray  # source normalized frame -> this variant's frame
     caster: PlaneCaster = field(repr=False, default=None)
-
-
-def read_transform(path) -> np.ndarray:
-    """The 4x4 matrix of an augmentation JSON (`transform`) or a normalization JSON (`to_normalized`)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise MeshError(path, f"cannot read transform ({exc})") from None
-    matrix = np.asarray(data.get("transform", data.get("to_normalized")), np.float64)
-    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
-        raise MeshError(path, "expected a finite 4x4 'transform' matrix")
-    return matrix
 
 
 def load_variants(feature_paths, transform_paths, dims: int) -> tuple[list[Variant], PCA, dict]:
@@ -276,95 +249,6 @@ class Trainer:
         self.history = [tuple(h) for h in state["history"]]
 
 
-def surface_samples(vertices, faces, features, count: int, seed: int = 0):
-    """Vertices plus `count` area-uniform surface points, with barycentric-interpolated features.
-
-    Deterministic for a seed, so the same mesh sampled twice gives the same points: the
-    nearest-neighbour baseline is then exact on self-transfer.
-    """
-    import trimesh
-
-    tm = trimesh.Trimesh(vertices, faces, process=False)
-    points, face = trimesh.sample.sample_surface(tm, count, seed=seed)
-    bary = trimesh.triangles.points_to_barycentric(tm.triangles[face], points)
-    sampled = np.einsum("nk,nkd->nd", bary, features[faces[face]])
-    return np.concatenate([vertices, points]), np.concatenate([features, sampled]).astype(np.float32)
-
-
-NN_SAMPLES = 30000
-
-
-def reference_colours(source_mesh, vertices, faces, features, count: int = NN_SAMPLES, seed: int = 0) -> dict:
-    """Colours of the full-resolution source at dense samples of a feature mesh, with their features:
-    the reference of the nearest-neighbour-in-feature baseline."""
-    from .features.spectral import locate
-
-    points, feats = surface_samples(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
-                                    np.asarray(features, np.float32), count, seed)
-    face, bary = locate(source_mesh.vertices, source_mesh.faces, points)
-    return {
-        "features": feats.astype(np.float32),
-        "colors": albedo(source_mesh, face, bary).astype(np.float32),
-        "points": points.astype(np.float32),
-        "samples": count,
-        "seed": seed,
-    }
-
-
-def nn_reference(source_mesh, variant: Variant, count: int = NN_SAMPLES, seed: int = 0) -> dict:
-    """The checkpoint's nn reference: the source variant's features in the model's PCA."""
-    return reference_colours(source_mesh, variant.vertices, variant.faces, variant.features, count, seed)
-
-
-def save_checkpoint(path, payload: dict) -> None:
-    """Serialise in memory, then write atomically: torch.save reports a full disk as an opaque RuntimeError."""
-    buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    write_bytes_atomic(path, buffer.getvalue())
-
-
-# What a checkpoint may hold besides tensors and plain values: numpy arrays of numbers or text
-# (PCA, nearest-neighbour reference, RNG state). No object arrays, no other classes or functions.
-CHECKPOINT_GLOBALS = [
-    np.ndarray,
-    np.dtype,
-    np.zeros(0).__reduce__()[0],  # numpy's array-rebuilding function, wherever this numpy keeps it
-    *{type(np.dtype(code)) for code in "?bhilqpBHILQPefdgFDGSU"},
-]
-REGENERATE = "regenerate it with `tritex train` (in a workflow: delete it and rerun snakemake)"
-
-
-def read_checkpoint(path, map_location="cpu") -> dict:
-    """torch.load that runs no code from the file: only tensors, plain values and numeric numpy arrays.
-
-    A pickle that names anything else (a function to call on load, a class) is refused
-    before any of it runs, with a MeshError that names the file and what it asked for.
-    """
-    import pickle
-
-    try:
-        with torch.serialization.safe_globals(CHECKPOINT_GLOBALS):
-            return torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as exc:
-        wanted = re.search(r"GLOBAL (\S+)|got <class '([^']+)'>", str(exc))
-        if wanted is None:
-            raise MeshError(path, f"cannot read model checkpoint (not a torch file); {REGENERATE}") from None
-        what = next(g for g in wanted.groups() if g)
-        raise MeshError(path, f"refused to load model checkpoint: it asks to run or build {what}; {REGENERATE}") from None
-    except Exception as exc:
-        raise MeshError(path, f"cannot read model checkpoint ({type(exc).__name__}); {REGENERATE}") from None
-
-
-def load_checkpoint(path, map_location="cpu") -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise MeshError(path, "model checkpoint not found")
-    ckpt = read_checkpoint(path, map_location)
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise MeshError(path, f"not a tritex model checkpoint (expected format {CHECKPOINT_FORMAT}); {REGENERATE}")
-    return ckpt
-
-
 def build_model(model_section: dict, cfg: TrainConfig) -> ModelConfig:
     return ModelConfig(
         in_channels=2 * cfg.feature_dims + pe_channels(cfg.pe_frequencies),
@@ -421,7 +305,7 @@ def train(
             else:
                 print(f"ignoring {partial}: it was made with other settings", file=log)
         except Exception as exc:  # a checkpoint from an older, broken or hostile run is not fatal
-            reason = exc.problem if isinstance(exc, MeshError) else type(exc).__name__
+            reason = exc.problem if isinstance(exc, CheckpointError) else type(exc).__name__
             print(f"ignoring unreadable {partial} ({reason})", file=log)
 
     def payload(final: bool) -> dict:

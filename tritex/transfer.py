@@ -27,9 +27,13 @@ from .bake import bake_texture, bake_vertex_colors, export_glb
 from .features import FeatureConfig, extract_features, extract_to_file
 from .features.pca import PCA
 from .features.store import FeatureFile, read_features
-from .io import Mesh, MeshError, load_mesh
+from .errors import MeshError
+from .mesh_io import load_mesh
+from .meshdata import Mesh
 from .model import ModelConfig, TriTexNet
-from .train import load_checkpoint, pick_device
+from .checkpoint import load_checkpoint
+from .device import pick_device
+from .nn_reference import NN_SAMPLES, reference_colours, surface_samples
 from .triplane import project
 
 METHODS = ("network", "nn", "fmap")
@@ -104,8 +108,6 @@ def nearest_in_features(reference: dict, target_features: np.ndarray, features: 
     """
     from scipy.spatial import cKDTree
 
-    from .train import surface_samples
-
     source_tree = cKDTree(np.asarray(reference["features"], np.float32))
     source_colors = np.asarray(reference["colors"], np.float32)
     points, feats = surface_samples(
@@ -140,8 +142,6 @@ class SourceAsset:
 
     def nn_reference(self) -> dict:
         """Colours of the full-resolution source at dense samples of its feature mesh (raw features)."""
-        from .train import NN_SAMPLES, reference_colours
-
         return reference_colours(self.mesh, self.features.vertices, self.features.faces, self.features.features,
                                  NN_SAMPLES, 0)
 

@@ -317,7 +317,7 @@ def save_triplane(path, array: np.ndarray, attrs: dict | None = None) -> None:
     """Write a projected triplane as HDF5 dataset `triplane` (float32) with scalar/str attrs, atomically."""
     import h5py
 
-    from tritex.io import atomic_path
+    from tritex.atomic import atomic_path
 
     array = np.asarray(array, np.float32)
     if array.ndim != 4 or array.shape[0] != 3 or array.shape[2] != array.shape[3]:
@@ -333,7 +333,7 @@ def load_triplane(path) -> tuple[np.ndarray, dict]:
     """(triplane (3, C, R, R) float32, attrs) from `save_triplane`'s file; MeshError on a bad file."""
     import h5py
 
-    from tritex.io import MeshError
+    from tritex.errors import MeshError
 
     try:
         f = h5py.File(path, "r")

@@ -15,7 +15,9 @@ import re
 import shutil
 from pathlib import Path
 
-from tritex.io import MeshError, atomic_path, write_bytes_atomic
+from tritex.atomic import atomic_path, write_bytes_atomic
+
+from tritex.errors import MeshError
 
 MODEL_VIEWER_DIR = Path(__file__).resolve().parents[1] / "tools" / "model-viewer"
 # The UMD build bundles three.js and runs as a classic script: module scripts are blocked on file://.

@@ -21,94 +21,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from dataclasses import asdict
 
 import numpy as np
 
-from tritex.io import Mesh
+from tritex.meshdata import Mesh
 
-
-@dataclass
-class FeatureConfig:
-    """Settings of every backend. Fields a backend does not use are ignored by it."""
-
-    backends: list[str] = field(default_factory=lambda: ["geometric"])
-    weights: dict[str, str] = field(default_factory=dict)  # weight key -> local directory
-    views: int = 16  # Fibonacci views for the multi-view backends
-    view_size: int = 224  # render size of `multiview` and `dino`
-    seed: int = 0
-    device: str = "cpu"
-    eig_pairs: int = 64  # Laplacian eigenpairs for HKS / WKS
-    spectral_pairs: int = 160  # eigenpairs stored for the correspondence (ZoomOut needs 100+)
-    spectral_min_vertices: int = 1000  # low-poly meshes are refined to this before the spectrum
-    # geometric
-    hks_scales: int = 8
-    wks_scales: int = 8
-    curvature_scales: tuple[float, ...] = (0.05, 0.1, 0.2)  # diffusion radii / sqrt(surface area)
-    sdf_rays: int = 16
-    sdf_cone_deg: float = 30.0  # half-angle of the inward ray cone
-    # multi-view rendering
-    fov_deg: float = 40.0
-    view_margin: float = 1.1  # bounding sphere radius * margin fills the field of view
-    filter_sigmas: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0)  # pixels at 224 px, scaled with size
-    batch_size: int = 8  # views per network call (dino)
-    # diff3f
-    diff3f_size: int = 512
-    diff3f_steps: int = 30
-    diff3f_guidance: float = 7.0
-    diff3f_up_block: int = 1
-    diff3f_feature_steps: str = "final"  # "final": one step (diff3f_feature_step); "diff3f": weighted last 3/4
-    diff3f_feature_step: int = -1  # denoising step index whose UNet features are kept (-1: the last)
-    diff3f_dino_size: int = 448  # DINOv2 input size for the generated image (32 x 32 patches)
-    diff3f_controlnet_scale: tuple[float, float] = (1.0, 1.0)  # depth, normal
-    prompt: str = "a 3d model"
-    prompt_suffix: str = ", best quality, highly detailed, photorealistic, photo"
-    negative_prompt: str = "lowres, low quality, monochrome, watermark"
-
-
-class MissingWeightsError(FileNotFoundError):
-    """A weighted backend was asked for but its local weights directory is not there."""
-
-
-# Where each weight key comes from (Hugging Face repository ids), for the error message.
-WEIGHT_SOURCES = {
-    "dino": "facebook/dinov2-small (CPU) or facebook/dinov2-base (the paper's ViT-B/14)",
-    "sd": "runwayml/stable-diffusion-v1-5",
-    "controlnet_depth": "lllyasviel/control_v11f1p_sd15_depth",
-    "controlnet_normal": "lllyasviel/control_v11p_sd15_normalbae",
-}
-
-# A single `weights: {diff3f: ROOT}` entry stands for these subfolders of ROOT.
-DIFF3F_SUBFOLDERS = ("sd", "controlnet_depth", "controlnet_normal", "dino")
-
-
-def weights_dir(cfg: FeatureConfig, key: str, backend: str) -> Path:
-    """The local model directory for weight `key`, or a MissingWeightsError saying what to do.
-
-    Lookup: `cfg.weights[key]`; for diff3f's keys also `cfg.weights["diff3f"] / key`.
-    A directory counts as a model when it holds `config.json` or `model_index.json`.
-    """
-    path = cfg.weights.get(key)
-    if path is None and backend == "diff3f" and "diff3f" in cfg.weights:
-        path = str(Path(cfg.weights["diff3f"]) / key)
-    problem = None
-    if path is None:
-        problem = f"no weights configured for {key!r}"
-    elif not Path(path).is_dir():
-        problem = f"weights directory {path} does not exist"
-    elif not any((Path(path) / name).is_file() for name in ("config.json", "model_index.json")):
-        problem = f"{path} holds no config.json or model_index.json (not a downloaded model)"
-    if problem is None:
-        return Path(path)
-    source = WEIGHT_SOURCES.get(key, key)
-    raise MissingWeightsError(
-        f"feature backend {backend!r}: {problem}. Download {source} "
-        f"(e.g. `huggingface-cli download <repo> --local-dir /path`) and point the config at it: "
-        f"features: {{backend: {backend}, weights: {{{key}: /path}}}}"
-        + (f" (or weights: {{diff3f: ROOT}} with subfolders {', '.join(DIFF3F_SUBFOLDERS)})" if backend == "diff3f" else "")
-        + ". The 'geometric' backend needs no weights."
-    )
+from .feature_config import FeatureConfig
+from .weights import DIFF3F_SUBFOLDERS, WEIGHT_SOURCES, MissingWeightsError, weights_dir
 
 
 def _geometric(mesh: Mesh, cfg: FeatureConfig, spectral=None) -> np.ndarray:

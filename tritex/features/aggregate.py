@@ -19,7 +19,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from tritex.cameras import Camera, fibonacci_views
-from tritex.io import Mesh
+from tritex.meshdata import Mesh
 from tritex.render import GBuffer, RayCaster, gbuffer
 
 from .geometric import weld

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from . import weights_dir
+from .weights import weights_dir
 from .aggregate import disparity_image, normal_image, render_views, unproject_to_vertices
 from ..progress import stage_bar
 from .dino import load_dino, patch_features, torch_dtype

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from . import weights_dir
+from .weights import weights_dir
 from .aggregate import disparity_image, render_views, shaded_image, unproject_to_vertices
 from ..progress import stage_bar
 

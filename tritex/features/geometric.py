@@ -242,6 +242,19 @@ def thickness(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, n_ra
     return out, hit
 
 
+def reusable_eigenpairs(spectral, n_welded: int, k: int):
+    """The first `k` eigenpairs when `spectral` was solved on exactly the welded feature mesh, else None.
+
+    That holds when the mesh is one shell and was not refined; the vertex order is the same
+    because both come from `geometric.weld` and the same compaction.
+    """
+    if spectral is None or spectral.refined or spectral.shells != 1 or len(spectral.vertices) != n_welded:
+        return None
+    if len(spectral.evals) < min(k, n_welded - 2):
+        return None
+    return spectral.evals[:k], spectral.evecs[:, :k]
+
+
 # ---------------------------------------------------------------------------------------------
 # the backend
 
@@ -252,8 +265,6 @@ def geometric_features(mesh, cfg, spectral=None) -> np.ndarray:
     `spectral` (`tritex.features.spectral.Spectral` of the same mesh) lends its eigenpairs
     when it was solved on this very mesh, so the eigenproblem is solved once per mesh.
     """
-    from .spectral import reusable_eigenpairs
-
     welded, wfaces, index = weld(mesh.vertices, mesh.faces)
     if len(wfaces) == 0:
         raise ValueError("mesh has no non-degenerate faces after welding duplicate vertices")

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .geometric import eigenpairs, laplacian, vertex_areas, weld
+
 SPECTRAL_GROUP = "spectral"
 MAX_REFINEMENTS = 3
 
@@ -67,8 +69,6 @@ def _face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def spectral_mesh(vertices, faces, min_vertices: int = 3000):
     """(vertices, faces, shell_faces, refined, coverage, shells) of the spectral mesh; see the module docstring."""
     import trimesh
-
-    from .geometric import weld
 
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
@@ -119,8 +119,6 @@ def locate(vertices, faces, points) -> tuple[np.ndarray, np.ndarray]:
 
 def compute_spectral(vertices, faces, k: int = 160, min_vertices: int = 3000, seed: int = 0) -> Spectral:
     """The spectrum of a feature mesh (see the module docstring); raises ValueError when there is none."""
-    from .geometric import eigenpairs, laplacian, vertex_areas
-
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
     v, f, shell_faces, refined, coverage, shells = spectral_mesh(vertices, faces, min_vertices)
@@ -143,19 +141,6 @@ def non_manifold(faces: np.ndarray) -> int:
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     return int(np.count_nonzero(counts > 2))
-
-
-def reusable_eigenpairs(spectral: Spectral | None, n_welded: int, k: int):
-    """The first `k` eigenpairs when `spectral` was solved on exactly the welded feature mesh, else None.
-
-    That holds when the mesh is one shell and was not refined; the vertex order is the same
-    because both come from `geometric.weld` and the same compaction.
-    """
-    if spectral is None or spectral.refined or spectral.shells != 1 or len(spectral.vertices) != n_welded:
-        return None
-    if len(spectral.evals) < min(k, n_welded - 2):
-        return None
-    return spectral.evals[:k], spectral.evecs[:, :k]
 
 
 def write_spectral(h5file, spectral: Spectral) -> None:

@@ -16,7 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tritex.io import MeshError, atomic_path
+from tritex.atomic import atomic_path
+
+from tritex.errors import MeshError
 
 from .spectral import Spectral, read_spectral, write_spectral
 

@@ -8,7 +8,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir)))
 from tritex import __version__ as TRITEX_VERSION
-from tritex.config import NAME, ConfigError, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
+from tritex.errors import ConfigError
+from tritex.config import NAME, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
 
 try:
     for _path in workflow.configfiles:

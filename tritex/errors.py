@@ -1,0 +1,66 @@
+"""The errors and warnings every stage reports with: one line that names the file (or config key) and the problem.
+
+Standard library only: the Snakefile's config module raises ConfigError.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+
+class ConfigError(ValueError):
+    """A config problem, reported before any job runs."""
+
+
+class InputError(ValueError):
+    """Bad input file: the message is one line that names the file and the problem."""
+
+    def __init__(self, path, problem: str):
+        try:
+            self.path = os.fsdecode(path)
+        except TypeError:
+            self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{display_path(path)}: {printable(str(problem))}")
+
+
+class MeshError(InputError):
+    """A mesh (or a file that comes with it: transform, features, scene) that cannot be used."""
+
+
+class CheckpointError(InputError):
+    """A model checkpoint that is missing, unreadable, refused as unsafe, or not a tritex model."""
+
+
+class WriteError(OSError):
+    """An output could not be written (disk full, read-only, no permission): one line naming the file."""
+
+    def __init__(self, path, problem: str, code: int | None = None):
+        super().__init__(f"{display_path(path)}: cannot write: {problem}")
+        self.errno = code
+        self.path = os.fsdecode(path)
+        self.problem = problem
+
+
+class MeshWarning(UserWarning):
+    """Input that loads, but not entirely: a texture left out, a name repaired, a mesh decimated."""
+
+
+def display_path(path) -> str:
+    """A path as one printable line: undecodable bytes as \\xNN, control characters escaped."""
+    try:
+        raw = os.fsencode(path)
+    except TypeError:
+        return printable(str(path))
+    return printable(raw.decode("utf-8", "backslashreplace"))
+
+
+def printable(text: str) -> str:
+    text = text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def warn_mesh(path, problem: str) -> None:
+    """A MeshWarning naming `path` (attributed to the caller's caller)."""
+    warnings.warn(MeshWarning(f"{display_path(path)}: {printable(problem)}"), stacklevel=3)
