@@ -298,7 +298,7 @@ def test_slurm_profile_submits_training_to_a_gpu(runs, tmp_path):
         "--slurm-init-seconds-before-status-checks", "1",
         "--latency-wait", "5", "--retries", "0",
         "--configfile", str(work / "config.yaml"),
-    ]
+    )
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     calls = [json.loads(line) for line in (work / "fake-slurm" / "sbatch.jsonl").read_text().splitlines()]

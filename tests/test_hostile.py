@@ -21,7 +21,7 @@ from conftest import shared_mesh
 from tritex.cli import main
 from tritex.errors import MeshError, MeshWarning
 from tritex.mesh_io import load_mesh
-from tritex.safe_load import Limits
+from tritex.settings import Limits
 from tritex.mesh import normalize_file
 
 TET_V = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]

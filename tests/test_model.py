@@ -136,6 +136,7 @@ def test_presets():
     assert (cpu.channels, cpu.out_channels, cpu.unet_channels, cpu.groups, cpu.res_blocks) == (32, 12, (32, 64), 8, 6)
     paper = paper_model_config(2 * 64 + 16)
     assert (paper.channels, paper.unet_channels, paper.groups, paper.feature_dims) == (64, (64, 128), 32, 64)
+    assert (cpu.mlp_hidden, paper.mlp_hidden) == (64, 128)  # as the presets say (paper_model_config had 64)
     assert ModelConfig.from_dict(cpu.to_dict()) == cpu
     net = TriTexNet(cpu)
     assert net.mlp.fc1.in_features == 36

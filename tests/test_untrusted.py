@@ -277,7 +277,7 @@ def no_parsing(monkeypatch):
 
 def test_many_images_of_one_big_png_are_refused_from_headers(tmp_path, no_parsing):
     from tritex.mesh_io import load_mesh
-    from tritex.safe_load import Limits
+    from tritex.settings import Limits
 
     (tmp_path / "big.png").write_bytes(tiny_png(4096))
     src = hostile_glb(tmp_path / "eight.glb", images=8, image_uri="big.png")
@@ -290,7 +290,7 @@ def test_many_images_of_one_big_png_are_refused_from_headers(tmp_path, no_parsin
 
 def test_pixel_cap_counts_what_is_kept_and_passes_within_it(tmp_path):
     from tritex.mesh_io import load_mesh
-    from tritex.safe_load import Limits
+    from tritex.settings import Limits
 
     (tmp_path / "small.png").write_bytes(tiny_png(64))
     src = hostile_glb(tmp_path / "two.glb", images=2, image_uri="small.png")
@@ -302,7 +302,7 @@ def test_pixel_cap_counts_what_is_kept_and_passes_within_it(tmp_path):
 
 def test_image_count_cap(tmp_path, no_parsing):
     from tritex.mesh_io import load_mesh
-    from tritex.safe_load import Limits
+    from tritex.settings import Limits
 
     (tmp_path / "small.png").write_bytes(tiny_png(4))
     src = hostile_glb(tmp_path / "many.glb", images=12, image_uri="small.png")
@@ -312,7 +312,7 @@ def test_image_count_cap(tmp_path, no_parsing):
 
 def test_instanced_faces_are_counted_from_the_header(tmp_path, no_parsing):
     from tritex.mesh_io import load_mesh
-    from tritex.safe_load import Limits
+    from tritex.settings import Limits
 
     src = hostile_glb(tmp_path / "herd.glb", instances=600)  # 2 faces each: 1,200 after expansion
     with pytest.raises(MeshError, match=r"has 1,200 faces once its instances are expanded, over the cap of 1,000 \(limits.max_faces\)"):
@@ -323,7 +323,7 @@ def test_instanced_faces_are_counted_from_the_header(tmp_path, no_parsing):
 
 def test_instanced_faces_within_the_cap_load_every_instance(tmp_path):
     from tritex.mesh_io import load_mesh
-    from tritex.safe_load import Limits
+    from tritex.settings import Limits
 
     mesh = load_mesh(hostile_glb(tmp_path / "herd.glb", instances=40), Limits(max_faces=80))
     assert len(mesh.faces) == 80

@@ -6,6 +6,9 @@ import argparse
 import sys
 
 from . import __version__
+from .settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, PRESETS
+
+LIM, AUG, FEAT, TRI, BAKE, EVAL = CPU.limits, CPU.augment, CPU.features, CPU.triplane, CPU.bake, CPU.evaluation
 
 COMMANDS = {}
 
@@ -37,18 +40,22 @@ def _normalize(p):
     p.add_argument("--rotate", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
                    help="rotation in degrees about X, Y, Z applied before centring")
     p.add_argument("--require-appearance", action="store_true", help="fail if the mesh has no colour (sources)")
-    p.add_argument("--max-faces", type=int, default=1_000_000, help="face cap (limits.max_faces)")
-    p.add_argument("--max-texture-size", type=int, default=8192, help="texture side cap in pixels (limits.max_texture_size)")
-    p.add_argument("--max-file-mb", type=float, default=512.0, help="file size cap (limits.max_file_mb)")
-    p.add_argument("--max-texture-pixels", type=int, default=8192 * 8192, help="decoded base colour pixels, all textures together (limits.max_texture_pixels)")
-    p.add_argument("--max-images", type=int, default=256, help="images in one glTF file (limits.max_images)")
-    p.add_argument("--max-instanced-faces", type=int, default=4_000_000, help="faces once instances are expanded (limits.max_instanced_faces)")
-    p.add_argument("--on-exceed", choices=["refuse", "simplify"], default="refuse",
-                   help="over a cap: refuse the asset, or decimate geometry / downsample textures with a warning")
+    p.add_argument("--max-faces", type=int, default=LIM.max_faces, help=f"face cap (limits.max_faces, default {LIM.max_faces})")
+    p.add_argument("--max-texture-size", type=int, default=LIM.max_texture_size,
+                   help=f"texture side cap in pixels (limits.max_texture_size, default {LIM.max_texture_size})")
+    p.add_argument("--max-file-mb", type=float, default=LIM.max_file_mb, help=f"file size cap (limits.max_file_mb, default {LIM.max_file_mb})")
+    p.add_argument("--max-texture-pixels", type=int, default=LIM.max_texture_pixels,
+                   help=f"decoded base colour pixels, all textures together (limits.max_texture_pixels, default {LIM.max_texture_pixels})")
+    p.add_argument("--max-images", type=int, default=LIM.max_images, help=f"images in one glTF file (limits.max_images, default {LIM.max_images})")
+    p.add_argument("--max-instanced-faces", type=int, default=LIM.max_instanced_faces,
+                   help=f"faces once instances are expanded (limits.max_instanced_faces, default {LIM.max_instanced_faces})")
+    p.add_argument("--on-exceed", choices=["refuse", "simplify"], default=LIM.on_exceed,
+                   help="over a cap: refuse the asset, or decimate geometry / downsample textures with a warning "
+                        f"(limits.on_exceed, default {LIM.on_exceed})")
 
     def run(a):
         from .errors import display_path
-        from .safe_load import Limits
+        from .settings import Limits
         from .mesh import normalize_file
 
         limits = Limits(a.max_faces, a.max_texture_size, a.max_file_mb, a.on_exceed, a.max_texture_pixels, a.max_images,
@@ -80,10 +87,13 @@ def _augment(p):
     p.add_argument("out")
     p.add_argument("--transform", required=True, help="output JSON with the variant's transform")
     p.add_argument("--index", type=int, required=True, help="variant number k")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scale", type=float, nargs=2, default=(0.5, 1.7), metavar=("MIN", "MAX"))
-    p.add_argument("--rotation", type=float, default=15.0, help="max rotation in degrees about each axis")
-    p.add_argument("--anisotropic", action="store_true", help="draw a separate scale per axis")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"(seed, default {DEFAULT_SEED})")
+    p.add_argument("--scale", type=float, nargs=2, default=AUG.scale, metavar=("MIN", "MAX"),
+                   help=f"scale range (augment.scale, default {AUG.scale[0]} {AUG.scale[1]})")
+    p.add_argument("--rotation", type=float, default=AUG.rotation_deg,
+                   help=f"max rotation in degrees about each axis (augment.rotation_deg, default {AUG.rotation_deg})")
+    p.add_argument("--anisotropic", action="store_true", default=AUG.anisotropic,
+                   help="draw a separate scale per axis (augment.anisotropic)")
 
     def run(a):
         from .mesh import AugmentConfig, augment_file
@@ -125,11 +135,11 @@ def _features(p):
     p.add_argument("mesh", help="mesh (normally the simplified one)")
     p.add_argument("out", help="output HDF5 file")
     p.add_argument("--backend", action="append", default=None,
-                   help="feature backend; repeat to concatenate (default: geometric)")
+                   help=f"feature backend; repeat to concatenate (features.backend, default: {' '.join(FEAT.backend)})")
     p.add_argument("--weights", action="append", metavar="KEY=DIR", help="local weights directory, e.g. dino=/models/dinov2-small")
-    p.add_argument("--views", type=int, default=16, help="views for the multi-view backends")
-    p.add_argument("--view-size", type=int, default=224)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--views", type=int, default=FEAT.views, help=f"views for the multi-view backends (features.views, default {FEAT.views})")
+    p.add_argument("--view-size", type=int, default=FEAT.view_size, help=f"(features.view_size, default {FEAT.view_size})")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"(seed, default {DEFAULT_SEED})")
     p.add_argument("--device", default="auto")
 
     def run(a):
@@ -137,7 +147,7 @@ def _features(p):
         from .mesh_io import load_mesh
         from .device import pick_device
 
-        cfg = FeatureConfig(backends=a.backend or ["geometric"], weights=_key_values(a.weights), views=a.views,
+        cfg = FeatureConfig(backends=a.backend or list(FEAT.backend), weights=_key_values(a.weights), views=a.views,
                             view_size=a.view_size, seed=a.seed, device=str(pick_device(a.device)))
         mesh = load_mesh(a.mesh)
         feats = extract_to_file(mesh, cfg, a.out, str(a.mesh))
@@ -165,9 +175,9 @@ def _feature_picture(p):
 def _triplane(p):
     p.add_argument("features", help="HDF5 feature file (its vertices and faces are projected)")
     p.add_argument("out", help="output HDF5 file with dataset 'triplane' [3, 2D+P, R, R]")
-    p.add_argument("--resolution", type=int, default=64)
-    p.add_argument("--dims", type=int, default=16, help="PCA width of the features before projection")
-    p.add_argument("--pe-frequencies", type=int, default=4)
+    p.add_argument("--resolution", type=int, default=TRI.resolution, help=f"(triplane.resolution, default {TRI.resolution})")
+    p.add_argument("--dims", type=int, default=FEAT.dims, help=f"PCA width of the features before projection (features.dims, default {FEAT.dims})")
+    p.add_argument("--pe-frequencies", type=int, default=TRI.pe_frequencies, help=f"(triplane.pe_frequencies, default {TRI.pe_frequencies})")
 
     def run(a):
         from .triplane import project_feature_file
@@ -185,9 +195,9 @@ def _train(p):
     p.add_argument("--features", nargs="+", required=True, help="feature files: the source's first, then its variants'")
     p.add_argument("--transforms", nargs="*", default=[], help="augmentation JSONs of the variants, in the same order")
     p.add_argument("--normalization", help="the source's normalization JSON (stored in the checkpoint)")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument("--preset", default=DEFAULT_PRESET, choices=list(PRESETS), help=f"(default {DEFAULT_PRESET})")
     p.add_argument("--settings", default="{}", help="JSON of config sections overriding the preset (train, model, triplane, features, seed)")
-    p.add_argument("--steps", type=int, help="override train.steps")
+    p.add_argument("--steps", type=int, help=f"override train.steps (default: the preset's, {CPU.train.steps} for cpu)")
     p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term")
     p.add_argument("--no-appearance", action="store_true", help="ablation: drop L_app")
     p.add_argument("--no-augment", action="store_true", help="ablation: no train-time augmentation")
@@ -226,7 +236,8 @@ def _transfer(p):
                    help="more targets for the same source (loaded once); repeatable")
     p.add_argument("--features", help="the target's feature file (prepared target; needs --frame)")
     p.add_argument("--frame", help="the target's normalization JSON, to map the result back to its original frame")
-    p.add_argument("--method", default="network", choices=["network", "nn", "fmap"])
+    p.add_argument("--method", default="network", choices=["network", "nn", "fmap"],
+                   help="colour field (default network, for a MODEL checkpoint; the workflow passes transfer.method)")
     p.add_argument("--source-mesh", help="the source's normalized textured GLB (when MODEL is a checkpoint)")
     p.add_argument("--source-features", help="the source's feature file: needed by fmap, nn without a model, and --align auto")
     p.add_argument("--align", choices=["auto", "none"],
@@ -237,11 +248,12 @@ def _transfer(p):
     p.add_argument("--palette", choices=["source", "none"],
                    help="source: snap the network's colours to a flat-coloured source's own colours; "
                         "none: keep them as regressed (default: the model's preset)")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"], help="simplification budget for raw targets without a model")
-    p.add_argument("--bake-mode", default="texture", choices=["texture", "vertex"])
-    p.add_argument("--bake-size", type=int, default=512)
-    p.add_argument("--gutter", type=int, default=4)
-    p.add_argument("--uv-mode", default="auto", choices=["auto", "own", "xatlas"])
+    p.add_argument("--preset", default=DEFAULT_PRESET, choices=list(PRESETS),
+                   help=f"simplification budget for raw targets without a model (default {DEFAULT_PRESET})")
+    p.add_argument("--bake-mode", default=BAKE.mode, choices=["texture", "vertex"], help=f"(bake.mode, default {BAKE.mode})")
+    p.add_argument("--bake-size", type=int, default=BAKE.size, help=f"(bake.size, default {BAKE.size})")
+    p.add_argument("--gutter", type=int, default=BAKE.gutter, help=f"(bake.gutter, default {BAKE.gutter})")
+    p.add_argument("--uv-mode", default=BAKE.uv_mode, choices=["auto", "own", "xatlas"], help=f"(bake.uv_mode, default {BAKE.uv_mode})")
     p.add_argument("--device", default="auto")
 
     def run(a):
@@ -258,7 +270,7 @@ def _transfer(p):
         align = a.align or ("auto" if a.source_features else "none")
         if align == "auto" and source is None:
             raise ValueError("--align auto needs the source's files (--source-mesh with a checkpoint, and --source-features)")
-        settings = BakeSettings(a.bake_mode, a.bake_size, a.gutter, a.uv_mode)
+        settings = BakeSettings(mode=a.bake_mode, size=a.bake_size, gutter=a.gutter, uv_mode=a.uv_mode)
         a.palette = a.palette or (preset_palette(model) if model is not None else "none")
         if a.features:
             if a.also:
@@ -318,8 +330,9 @@ def _run(p):
     p.add_argument("--source", required=True, help="the textured source mesh")
     p.add_argument("--target", nargs="+", required=True, help="one or more target meshes")
     p.add_argument("--out", required=True, help="output directory: DIR/<target stem>.glb, caches in DIR/results")
-    p.add_argument("--method", choices=["network", "nn", "fmap"], help="colour field (default: the preset's)")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument("--method", choices=["network", "nn", "fmap"],
+                   help=f"colour field (transfer.method; default: the preset's, {CPU.transfer.method} for cpu)")
+    p.add_argument("--preset", default=DEFAULT_PRESET, choices=list(PRESETS), help=f"(default {DEFAULT_PRESET})")
     p.add_argument("--cores", type=int, default=2)
     p.add_argument("--settings", default="{}", help='JSON of config sections to override, e.g. \'{"train": {"steps": 500}}\'')
 
@@ -470,9 +483,9 @@ def _evaluate_pair(p):
     p.add_argument("--frame", help="the target's normalization JSON")
     p.add_argument("--gt", help="textured ground truth of the target, in its original frame")
     p.add_argument("--label", nargs=4, metavar=("CATEGORY", "SOURCE", "TARGET", "METHOD"), required=True)
-    p.add_argument("--size", type=int, default=256)
-    p.add_argument("--inception", default="", help="InceptionV3 weights file for SIFID")
-    p.add_argument("--clip", default="", help="local CLIP model directory")
+    p.add_argument("--size", type=int, default=EVAL.size, help=f"render size (evaluation.size, default {EVAL.size})")
+    p.add_argument("--inception", default=EVAL.inception_weights, help="InceptionV3 weights file for SIFID (evaluation.inception_weights)")
+    p.add_argument("--clip", default=EVAL.clip_weights, help="local CLIP model directory (evaluation.clip_weights)")
     p.add_argument("--device", default="auto")
 
     def run(a):

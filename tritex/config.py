@@ -14,63 +14,15 @@ from pathlib import Path
 from .errors import ConfigError
 from .gltf_header import glob_matches_a_node, mesh_node_names, read_header
 from .objaverse import is_objaverse, objaverse_uid, resolve_asset_path
+from .settings import DEFAULT_PRESET, DEFAULT_SEED, SECTIONS, as_dict
+from .settings import PRESETS as SETTINGS_PRESETS
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 SCHEMA_PATH = PACKAGE_DIR.parent / "workflow" / "schemas" / "config.schema.yaml"
 
-# Named parameter sets. A user's config sections override these key by key.
-CPU_PRESET: dict[str, dict] = {
-    "simplify": {"faces": 10000},
-    "augment": {"count": 5, "scale": [0.5, 1.7], "rotation_deg": 15.0, "anisotropic": False},
-    "features": {"backend": ["geometric"], "weights": {}, "dims": 16, "views": 16, "view_size": 224},
-    "triplane": {"resolution": 64, "pe_frequencies": 4},
-    "model": {"channels": 32, "out_channels": 12, "unet_channels": [32, 64], "groups": 8, "mlp_hidden": 64},
-    "train": {
-        "steps": 1500,
-        "views_per_step": 4,
-        "view_size": 96,
-        "view_bank": 48,
-        "lr_network": 1e-3,
-        "lr_mlp": 1e-3,
-        "appearance_loss": "ssim",
-        "appearance_weight": 0.2,
-        "appearance_weights": "",
-        "use_mse": True,
-        "augment": True,
-        "aug_scale": [0.8, 1.2],
-        "aug_rotation_deg": 15.0,
-        "aug_translation": 0.1,
-        "checkpoint_every": 250,
-        "device": "auto",
-    },
-    "bake": {"size": 512, "mode": "texture", "gutter": 4, "uv_mode": "auto"},
-    "transfer": {"method": "fmap", "compare": [], "align": "auto", "palette": "source"},
-    "evaluation": {"size": 256, "inception_weights": "", "clip_weights": "", "ground_truth": {}},
-    "limits": {"max_faces": 1000000, "max_texture_size": 8192, "max_file_mb": 512, "on_exceed": "refuse",
-               "max_texture_pixels": 67108864, "max_images": 256, "max_instanced_faces": 4000000},
-}
-
-# The paper's sizes (one GPU): only what differs from the cpu preset.
-PAPER_CHANGES: dict[str, dict] = {
-    "simplify": {"faces": 20000},
-    "features": {"backend": ["diff3f"], "dims": 128, "view_size": 512},
-    "triplane": {"resolution": 256, "pe_frequencies": 6},
-    "model": {"channels": 64, "unet_channels": [64, 128], "groups": 32, "mlp_hidden": 128},
-    "train": {
-        "steps": 5000,
-        "views_per_step": 30,
-        "view_size": 256,
-        "view_bank": 300,
-        "lr_network": 1e-2,
-        "appearance_loss": "splice",
-        "appearance_weight": 1.0,
-    },
-    "bake": {"size": 1024, "gutter": 8},
-    "transfer": {"method": "network", "palette": "none"},
-}
-
-
-SECTIONS = ("simplify", "augment", "features", "triplane", "model", "train", "bake", "transfer", "evaluation", "limits")
+# Named parameter sets, from the settings tree (`tritex.settings`): a user's config sections
+# override these key by key.
+PRESETS: dict[str, dict] = {name: as_dict(settings) for name, settings in SETTINGS_PRESETS.items()}
 
 
 # The schema's `$defs/name` pattern: every name that becomes part of a path (categories, assets,
@@ -118,12 +70,9 @@ def deep_merge(base: dict, override: dict) -> dict:
     return out
 
 
-PRESETS: dict[str, dict] = {"cpu": CPU_PRESET, "paper": deep_merge(CPU_PRESET, PAPER_CHANGES)}
-
-
 def resolve(config: dict) -> dict:
     """The preset's sections overlaid with the user's; feature backends always a list."""
-    preset = config.get("preset", "cpu")
+    preset = config.get("preset", DEFAULT_PRESET)
     if preset not in PRESETS:
         raise ConfigError(f"config.yaml: key 'preset': unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     out = {k: v for k, v in config.items() if k not in SECTIONS}
@@ -131,7 +80,8 @@ def resolve(config: dict) -> dict:
         out[section] = deep_merge(PRESETS[preset][section], config.get(section) or {})
     backend = out["features"]["backend"]
     out["features"]["backend"] = [backend] if isinstance(backend, str) else list(backend)
-    out.setdefault("seed", 0)
+    out.setdefault("seed", DEFAULT_SEED)
+    out["preset"] = preset
     return out
 
 

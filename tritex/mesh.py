@@ -18,7 +18,7 @@ from .atomic import json_bytes, write_files_together
 from .errors import MeshError
 from .meshdata import Mesh
 from .mesh_io import glb_bytes, load_mesh, save_glb
-from .safe_load import Limits
+from .settings import CPU, DEFAULT_SEED, Limits
 from .simplify import clean, simplify
 
 
@@ -124,11 +124,13 @@ def simplify_file(src, out_glb, max_faces: int) -> Mesh:
 
 @dataclass
 class AugmentConfig:
-    count: int = 5
-    scale_range: tuple[float, float] = (0.5, 1.7)
-    rotation_deg: float = 15.0
-    anisotropic: bool = False
-    seed: int = 0
+    """The `augment` section (its `scale` as `scale_range`) and the seed; defaults from the settings tree."""
+
+    count: int = CPU.augment.count
+    scale_range: tuple[float, float] = CPU.augment.scale
+    rotation_deg: float = CPU.augment.rotation_deg
+    anisotropic: bool = CPU.augment.anisotropic
+    seed: int = DEFAULT_SEED
 
 
 def augmentation_transform(index: int, cfg: AugmentConfig) -> np.ndarray:

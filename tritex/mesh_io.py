@@ -15,7 +15,8 @@ import numpy as np
 from .atomic import write_bytes_atomic
 from .errors import MeshError, printable, warn_mesh
 from .meshdata import Material, Mesh, merge
-from .safe_load import Limits, Loaded, load_trimesh
+from .safe_load import Loaded, load_trimesh
+from .settings import Limits
 from .simplify import simplify
 from .gltf_header import base_colour_images
 

@@ -24,20 +24,26 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from tritex import triplane
+from tritex.settings import CPU, PAPER
+from tritex.settings import Model as ModelSection
 from tritex.triplane import DEFAULT_PE_FREQUENCIES, pe_channels
 
 
 @dataclass
 class ModelConfig:
-    """Everything needed to rebuild the network; stored in checkpoints."""
+    """Everything needed to rebuild the network; stored in checkpoints.
+
+    The `model` config keys take their defaults from the settings tree (cpu preset);
+    `in_channels`, `res_blocks`, `pe_frequencies` and `padding_mode` are structural.
+    """
 
     in_channels: int  # 2 D + P of the projected feature triplane
-    channels: int = 64  # C after the residual blocks
-    out_channels: int = 12  # per plane, fed to the colour MLP
-    unet_channels: tuple[int, int] = (64, 128)  # full-res level, half-res level
-    groups: int = 8  # GroupNorm groups; must divide every internal channel count
+    channels: int = CPU.model.channels  # C after the residual blocks
+    out_channels: int = CPU.model.out_channels  # per plane, fed to the colour MLP
+    unet_channels: tuple[int, int] = CPU.model.unet_channels  # full-res level, half-res level
+    groups: int = CPU.model.groups  # GroupNorm groups; must divide every internal channel count
     res_blocks: int = 6
-    mlp_hidden: int = 64
+    mlp_hidden: int = CPU.model.mlp_hidden
     pe_frequencies: int = DEFAULT_PE_FREQUENCIES  # of the input triplane, to check what it was built with
     padding_mode: str = "border"  # of `triplane.sample` in `query`
 
@@ -74,19 +80,22 @@ class ModelConfig:
     def from_dict(cls, d: dict) -> "ModelConfig":
         return cls(**d)
 
+    @classmethod
+    def from_section(cls, section: ModelSection, in_channels: int, pe_frequencies: int = DEFAULT_PE_FREQUENCIES) -> "ModelConfig":
+        """The network of a settings-tree `model` section."""
+        return cls(in_channels, channels=section.channels, out_channels=section.out_channels,
+                   unet_channels=section.unet_channels, groups=section.groups, mlp_hidden=section.mlp_hidden,
+                   pe_frequencies=pe_frequencies)
+
 
 def cpu_model_config(in_channels: int, pe_frequencies: int = DEFAULT_PE_FREQUENCIES) -> ModelConfig:
-    """Small enough to train at R = 64 on two CPU cores."""
-    return ModelConfig(
-        in_channels, channels=32, out_channels=12, unet_channels=(32, 64), groups=8, pe_frequencies=pe_frequencies
-    )
+    """The cpu preset's network: small enough to train at R = 64 on two CPU cores."""
+    return ModelConfig.from_section(CPU.model, in_channels, pe_frequencies)
 
 
 def paper_model_config(in_channels: int, pe_frequencies: int = DEFAULT_PE_FREQUENCIES) -> ModelConfig:
-    """The paper's widths (C = 64, UNet 64/128, GroupNorm 32), meant for R = 256 on a GPU."""
-    return ModelConfig(
-        in_channels, channels=64, out_channels=12, unet_channels=(64, 128), groups=32, pe_frequencies=pe_frequencies
-    )
+    """The paper preset's network (C = 64, UNet 64/128, GroupNorm 32, MLP 128), meant for R = 256 on a GPU."""
+    return ModelConfig.from_section(PAPER.model, in_channels, pe_frequencies)
 
 
 def check_groups(channels: int, groups: int, what: str = "channels") -> None:

@@ -18,42 +18,9 @@ from pathlib import Path
 
 from .errors import MeshError, printable, warn_mesh
 from .gltf_header import HeaderError, base_colour_images, dangling_textures, image_sizes, instanced_faces
+from .settings import Limits  # the `limits` section of the settings tree is the runtime class too
 
 SUPPORTED_SUFFIXES = (".glb", ".gltf", ".obj", ".ply", ".off")
-
-
-@dataclass(frozen=True)
-class Limits:
-    """Caps on what one input file may cost to load; `on_exceed` says whether to refuse or reduce.
-
-    "simplify" decimates geometry-only meshes to `max_faces` (fast-simplification) and downsamples
-    textures to `max_texture_size`; a mesh whose appearance decimation would drop is still refused.
-    """
-
-    max_faces: int = 1_000_000
-    max_texture_size: int = 8192
-    max_file_mb: float = 512.0
-    on_exceed: str = "refuse"  # or "simplify"
-    # Checked from the glTF header before anything is parsed, whatever `on_exceed` says: a small
-    # file can name one big image many times, or one mesh in many instances.
-    max_texture_pixels: int = 8192 * 8192  # decoded base colour pixels, all textures of the asset together
-    max_images: int = 256
-    max_instanced_faces: int = 4_000_000  # faces once every instance is expanded
-
-    def __post_init__(self):
-        if self.on_exceed not in ("refuse", "simplify"):
-            raise ValueError(f"limits.on_exceed must be 'refuse' or 'simplify', got {self.on_exceed!r}")
-        for name in ("max_faces", "max_texture_size", "max_file_mb", "max_texture_pixels", "max_images", "max_instanced_faces"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ValueError(f"limits.{name} must be a positive number, got {value!r}")
-        if self.max_faces < 4:
-            raise ValueError(f"limits.max_faces must be at least 4, got {self.max_faces}")
-
-    @property
-    def max_file_bytes(self) -> int:
-        return int(self.max_file_mb * 2**20)
-
 
 
 _SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:")

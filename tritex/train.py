@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from . import __version__
+from .settings import CPU, DEFAULT_SEED
 from .cameras import random_views
 from .features.pca import PCA, fit_pca
 from .features.store import read_features
@@ -37,26 +38,28 @@ from .triplane import BOUND, PlaneCaster, pe_channels, project
 
 @dataclass
 class TrainConfig:
-    steps: int = 1500
-    views_per_step: int = 4
-    view_size: int = 96
-    view_bank: int = 48
-    lr_network: float = 1e-3
-    lr_mlp: float = 1e-3
-    appearance_loss: str = "ssim"
-    appearance_weight: float = 0.2
-    appearance_weights: str = ""
-    use_mse: bool = True
-    augment: bool = True
-    aug_scale: tuple[float, float] = (0.8, 1.2)
-    aug_rotation_deg: float = 15.0
-    aug_translation: float = 0.1
-    checkpoint_every: int = 250
-    device: str = "auto"
-    seed: int = 0
-    resolution: int = 64
-    pe_frequencies: int = 4
-    feature_dims: int = 16
+    """The `train` section plus what training needs of the others; every default is the settings tree's (cpu preset)."""
+
+    steps: int = CPU.train.steps
+    views_per_step: int = CPU.train.views_per_step
+    view_size: int = CPU.train.view_size
+    view_bank: int = CPU.train.view_bank
+    lr_network: float = CPU.train.lr_network
+    lr_mlp: float = CPU.train.lr_mlp
+    appearance_loss: str = CPU.train.appearance_loss
+    appearance_weight: float = CPU.train.appearance_weight
+    appearance_weights: str = CPU.train.appearance_weights
+    use_mse: bool = CPU.train.use_mse
+    augment: bool = CPU.train.augment
+    aug_scale: tuple[float, float] = CPU.train.aug_scale
+    aug_rotation_deg: float = CPU.train.aug_rotation_deg
+    aug_translation: float = CPU.train.aug_translation
+    checkpoint_every: int = CPU.train.checkpoint_every
+    device: str = CPU.train.device
+    seed: int = DEFAULT_SEED
+    resolution: int = CPU.triplane.resolution
+    pe_frequencies: int = CPU.triplane.pe_frequencies
+    feature_dims: int = CPU.features.dims
 
     @classmethod
     def from_sections(cls, resolved: dict) -> "TrainConfig":

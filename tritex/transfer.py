@@ -34,6 +34,7 @@ from .model import ModelConfig, TriTexNet
 from .checkpoint import load_checkpoint
 from .device import pick_device
 from .nn_reference import NN_SAMPLES, reference_colours, surface_samples
+from .settings import CPU, DEFAULT_PRESET
 from .triplane import project
 
 METHODS = ("network", "nn", "fmap")
@@ -172,7 +173,7 @@ def preset_palette(model: LoadedModel) -> str:
     """The palette setting of the preset the model was trained with, so a by-hand transfer matches the workflow's."""
     from .config import resolve
 
-    return resolve({"preset": model.checkpoint.get("preset", "cpu")})["transfer"]["palette"]
+    return resolve({"preset": model.checkpoint.get("preset", DEFAULT_PRESET)})["transfer"]["palette"]
 
 
 def palette_snapped(color_fn, palette: np.ndarray):
@@ -348,10 +349,12 @@ def read_frame(path) -> np.ndarray:
 
 @dataclass
 class BakeSettings:
-    mode: str = "texture"  # or "vertex"
-    size: int = 512
-    gutter: int = 4
-    uv_mode: str = "auto"
+    """The `bake` section; defaults from the settings tree (cpu preset)."""
+
+    mode: str = CPU.bake.mode  # or "vertex"
+    size: int = CPU.bake.size
+    gutter: int = CPU.bake.gutter
+    uv_mode: str = CPU.bake.uv_mode
 
     @classmethod
     def from_section(cls, bake: dict) -> "BakeSettings":
@@ -464,7 +467,7 @@ def prepare_raw(target, folder: Path, faces: int, fcfg: FeatureConfig) -> tuple[
 
 
 def transfer_raw(model: LoadedModel | None, target, out_glb, method: str = "network", settings: BakeSettings = BakeSettings(),
-                 palette: str = "none", source: SourceAsset | None = None, align: str = "none", preset: str = "cpu") -> Mesh:
+                 palette: str = "none", source: SourceAsset | None = None, align: str = "none", preset: str = DEFAULT_PRESET) -> Mesh:
     """The whole per-target chain for a raw file: normalize, simplify, features, field, bake, export."""
     from .config import resolve
 

@@ -29,10 +29,12 @@ import functools
 
 import numpy as np
 
+from .settings import CPU
+
 BOUND = 1.0
 PLANE_AXES = ((0, 1), (0, 2), (1, 2))
 PLANE_NAMES = ("xy", "xz", "yz")
-DEFAULT_PE_FREQUENCIES = 4
+DEFAULT_PE_FREQUENCIES = CPU.triplane.pe_frequencies
 
 
 def ray_axis(plane: int) -> int:

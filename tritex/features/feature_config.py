@@ -4,16 +4,22 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..settings import CPU, DEFAULT_SEED
+
 
 @dataclass
 class FeatureConfig:
-    """Settings of every backend. Fields a backend does not use are ignored by it."""
+    """Settings of every backend. Fields a backend does not use are ignored by it.
 
-    backends: list[str] = field(default_factory=lambda: ["geometric"])
-    weights: dict[str, str] = field(default_factory=dict)  # weight key -> local directory
-    views: int = 16  # Fibonacci views for the multi-view backends
-    view_size: int = 224  # render size of `multiview` and `dino`
-    seed: int = 0
+    The `features` config keys (backend, weights, views, view_size) take their defaults from the
+    settings tree (cpu preset); the rest are backend internals with no config key.
+    """
+
+    backends: list[str] = field(default_factory=lambda: list(CPU.features.backend))
+    weights: dict[str, str] = field(default_factory=lambda: dict(CPU.features.weights))  # weight key -> local directory
+    views: int = CPU.features.views  # Fibonacci views for the multi-view backends
+    view_size: int = CPU.features.view_size  # render size of `multiview` and `dino`
+    seed: int = DEFAULT_SEED
     device: str = "cpu"
     eig_pairs: int = 64  # Laplacian eigenpairs for HKS / WKS
     spectral_pairs: int = 160  # eigenpairs stored for the correspondence (ZoomOut needs 100+)

@@ -44,7 +44,7 @@ INCEPTION_URL = "https://download.pytorch.org/models/inception_v3_google-0cc3c7b
 INCEPTION_HINT = (
     f"download torchvision's ImageNet InceptionV3 weights {INCEPTION_FILE} ({INCEPTION_URL}; "
     "pytorch-fid's pt_inception-2015-12-05-6726825d.pth also works) and set "
-    "eval: {inception_weights: /path/to/file} in config.yaml"
+    "evaluation: {inception_weights: /path/to/file} in config.yaml"
 )
 
 # torchvision Inception3 stem: name -> (in, out, kernel, stride, padding).
@@ -196,7 +196,7 @@ def sifid_views(views_a, views_b, stem, masks_a=None, masks_b=None, background: 
 
 CLIP_HINT = (
     "download a CLIP model directory (e.g. openai/clip-vit-base-patch32: config.json, "
-    "model.safetensors, preprocessor_config.json) and set eval: {clip_weights: /path/to/dir} in config.yaml"
+    "model.safetensors, preprocessor_config.json) and set evaluation: {clip_weights: /path/to/dir} in config.yaml"
 )
 _CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 _CLIP_STD = (0.26862954, 0.26130258, 0.27577711)

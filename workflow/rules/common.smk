@@ -28,7 +28,7 @@ except ConfigError as exc:
 
 SOURCES = sorted(a for a, s in ASSETS.items() if "source" in s.roles)
 AUGMENT_COUNT = CFG["augment"]["count"]
-PRESET = CFG.get("preset", "cpu")
+PRESET = CFG["preset"]  # resolve() fills in the default preset
 CATEGORIES = CFG["categories"]
 # Colour fields: `transfer.method` writes results/transfer/, each of `transfer.compare` results/compare/{method}/.
 METHOD = CFG["transfer"]["method"]

@@ -22,7 +22,7 @@ rule train:
             labels={"category": "{category}", "source": "{source}", "figure": "views"},
         ),
     params:
-        preset=CFG["preset"] if "preset" in CFG else "cpu",
+        preset=CFG["preset"],
         settings=TRAIN_SETTINGS,
         version=TRITEX_VERSION,
     log:
