@@ -17,6 +17,7 @@ from .cameras import eval_views
 from .meshdata import Mesh
 from .metrics.image import delta_e, lab_histogram_distance, masked_psnr, masked_ssim, sharpness_ratio
 from .render import RayCaster, albedo, gbuffer
+from .settings import CPU
 
 
 @dataclass
@@ -99,9 +100,9 @@ def evaluate_pair(
     result_glb,
     frame_json=None,
     gt_glb=None,
-    size: int = 256,
-    inception_weights: str = "",
-    clip_weights: str = "",
+    size: int = CPU.evaluation.size,
+    inception_weights: str = CPU.evaluation.inception_weights,
+    clip_weights: str = CPU.evaluation.clip_weights,
     device: str = "cpu",
 ) -> dict:
     """The paper's protocol on one pair: source and result from the same 10 views, plus GT metrics.

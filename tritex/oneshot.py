@@ -15,6 +15,7 @@ from pathlib import Path
 from .atomic import atomic_path
 from .errors import ConfigError, MeshError
 from .progress import Follower
+from .settings import DEFAULT_PRESET
 from .snakemake_runner import SNAKEFILE, snakemake_command
 from .supervise import exclusive_use, failure_message, run_workflow, unlock_if_stale
 
@@ -44,7 +45,7 @@ def oneshot_config(source: Path, targets: list[Path], method: str, preset: str) 
     }
 
 
-def run(source, targets, out_dir, method: str | None = None, preset: str = "cpu", cores: int = 2, extra_args=(),
+def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAULT_PRESET, cores: int = 2, extra_args=(),
         overrides: dict | None = None) -> list[Path]:
     """Write DIR/tritex-run.yaml, validate it, and run the workflow in DIR on that config alone.
 
