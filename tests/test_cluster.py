@@ -27,7 +27,8 @@ import trimesh
 import yaml
 
 from conftest import DEMO, REPO, run_snakemake, tool_env
-from tritex.io import load_mesh
+from tritex.mesh_io import load_mesh
+from tritex.snakemake_runner import snakemake_command
 
 # Installed by scripts/setup.sh (the `cluster` extra): missing, collection fails here instead of skipping.
 import snakemake_executor_plugin_cluster_generic  # noqa: E402,F401
@@ -291,14 +292,14 @@ def test_slurm_profile_submits_training_to_a_gpu(runs, tmp_path):
     env = tool_env()
     env["PATH"] = f"{bin_dir}{os.pathsep}{env['PATH']}"
     model = "results/models/fish/clownfish.pt"
-    cmd = [
-        sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(work), model,
+    cmd = snakemake_command(
+        work, model,
         "--workflow-profile", str(SLURM_PROFILE),
         "--set-resources", "train:slurm_partition=gpu", "train:gpu_model=h100",
         "--slurm-init-seconds-before-status-checks", "1",
         "--latency-wait", "5", "--retries", "0",
         "--configfile", str(work / "config.yaml"),
-    ]
+    )
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     calls = [json.loads(line) for line in (work / "fake-slurm" / "sbatch.jsonl").read_text().splitlines()]

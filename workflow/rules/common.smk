@@ -8,7 +8,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir)))
 from tritex.codeversion import code_versions
-from tritex.config import NAME, ConfigError, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
+from tritex.errors import ConfigError
+from tritex.config import NAME, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
 
 try:
     for _path in workflow.configfiles:
@@ -31,7 +32,7 @@ CODE_VERSION = code_versions(Path(workflow.basedir) / "tritex")
 
 SOURCES = sorted(a for a, s in ASSETS.items() if "source" in s.roles)
 AUGMENT_COUNT = CFG["augment"]["count"]
-PRESET = CFG.get("preset", "cpu")
+PRESET = CFG["preset"]  # resolve() fills in the default preset
 CATEGORIES = CFG["categories"]
 # Colour fields: `transfer.method` writes results/transfer/, each of `transfer.compare` results/compare/{method}/.
 METHOD = CFG["transfer"]["method"]
