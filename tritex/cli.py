@@ -21,12 +21,10 @@ def command(name: str, help: str):
 
 
 def _set_threads(threads: int | None) -> None:
-    """Cap BLAS/OpenMP (and torch, which reads these at import) to the job's threads."""
-    if threads:
-        import os
+    """The job's threads for BLAS/OpenMP and torch, and OpenMP's passive wait, before torch is imported."""
+    from .threads import configure
 
-        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-            os.environ[var] = str(threads)
+    configure(threads)
 
 
 @command("normalize", "load any mesh, flatten its scene, clean it, centre it and scale its longest side to 1")
@@ -193,6 +191,7 @@ def _train(p):
 
     def run(a):
         from .config import resolve
+        from .threads import apply_torch
         from .train import TrainConfig, train
 
         overrides = _settings(a.settings)
@@ -207,8 +206,9 @@ def _train(p):
             cfg.appearance_loss = "none"
         if a.no_augment:
             cfg.augment = False
-        if not cfg.use_mse and cfg.appearance_weight == 0:
+        if not cfg.use_mse and cfg.appearance_weight == 0 and resolved["model"]["head"] == "colour":
             raise ValueError("nothing to train: both MSE and L_app are off")
+        apply_torch(a.threads)
         train(a.source, a.features, a.transforms, a.out, cfg, resolved["model"], a.normalization, a.preset)
         print(f"model -> {a.out}")
 

@@ -20,7 +20,8 @@ CPU_PRESET: dict[str, dict] = {
     "augment": {"count": 5, "scale": [0.5, 1.7], "rotation_deg": 15.0, "anisotropic": False},
     "features": {"backend": ["geometric"], "weights": {}, "dims": 16, "views": 16, "view_size": 224},
     "triplane": {"resolution": 64, "pe_frequencies": 4},
-    "model": {"channels": 32, "out_channels": 12, "unet_channels": [32, 64], "groups": 8, "mlp_hidden": 64},
+    "model": {"channels": 32, "out_channels": 12, "unet_channels": [32, 64], "groups": 8, "mlp_hidden": 64,
+              "head": "colour"},
     "train": {
         "steps": 1500,
         "views_per_step": 4,
@@ -38,6 +39,7 @@ CPU_PRESET: dict[str, dict] = {
         "aug_translation": 0.1,
         "checkpoint_every": 250,
         "device": "auto",
+        "precision": "auto",
     },
     "bake": {"size": 512, "mode": "texture", "gutter": 4, "uv_mode": "auto"},
     "transfer": {"method": "fmap", "compare": [], "align": "auto", "palette": "source"},

@@ -50,6 +50,20 @@ def masked_mse(pred, gt, mask) -> torch.Tensor:
     return ((pred - gt) ** 2 * m).sum() / count.clamp(min=1.0)
 
 
+def point_loss(pred, target) -> torch.Tensor:
+    """Mean Euclidean distance between predicted and true points, (N, 3) each; 0 for no points.
+
+    The source-point head's loss. A distance, not its square: its gradient has unit length
+    wherever the error is, so where a point is ambiguous (two fins) the prediction goes towards
+    the geometric median, a point of one of them, not halfway between them.
+    """
+    if pred.shape != target.shape or pred.shape[-1] != 3:
+        raise ValueError(f"expected two (N, 3) point sets of one shape, got {tuple(pred.shape)} and {tuple(target.shape)}")
+    if pred.shape[0] == 0:
+        return pred.sum() * 0.0
+    return ((pred - target.to(pred.dtype)).square().sum(dim=-1) + 1e-12).sqrt().mean()
+
+
 def _composite(img, m, background: float = 1.0):
     return img * m + background * (1 - m)
 

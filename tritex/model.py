@@ -10,6 +10,11 @@ second, so XY is (C, y, x), XZ is (C, z, x) and YZ is (C, z, y).
          GroupNorm + SiLU, zero-initialised output conv) -> (3, out_channels, R, R)
     colour at a 3D point = ColorMLP(triplane.sample(planes, point))   (3 * out_channels -> RGB)
 
+`head: source_point` keeps the network and the MLP but returns the MLP's 3 values unsquashed: the
+point of the source (its normalized frame) the query point corresponds to. Its colour is then the
+source's own texel at the closest source surface point (`tritex.transfer.network_field`), so the
+result is copied, not regressed, and stays as sharp as the source.
+
 The zero-initialised convs make every residual branch and the UNet output start at zero, which
 keeps the first steps at a high learning rate stable.
 """
@@ -27,6 +32,9 @@ from tritex import triplane
 from tritex.triplane import DEFAULT_PE_FREQUENCIES, pe_channels
 
 
+HEADS = ("colour", "source_point")
+
+
 @dataclass
 class ModelConfig:
     """Everything needed to rebuild the network; stored in checkpoints."""
@@ -40,6 +48,7 @@ class ModelConfig:
     mlp_hidden: int = 64
     pe_frequencies: int = DEFAULT_PE_FREQUENCIES  # of the input triplane, to check what it was built with
     padding_mode: str = "border"  # of `triplane.sample` in `query`
+    head: str = "colour"  # what `query` returns at a point: "colour" (RGB) or "source_point" (a source point)
 
     def __post_init__(self):
         self.unet_channels = tuple(int(c) for c in self.unet_channels)
@@ -57,6 +66,8 @@ class ModelConfig:
         c0, c1 = self.unet_channels
         for what, c in (("channels", self.channels), ("unet_channels[0]", c0), ("unet_channels[1]", c1)):
             check_groups(c, self.groups, f"ModelConfig.{what}")
+        if self.head not in HEADS:
+            raise ValueError(f"ModelConfig.head must be one of {', '.join(HEADS)}, got {self.head!r}")
         if self.padding_mode not in ("zeros", "border"):
             raise ValueError(f"ModelConfig.padding_mode must be 'zeros' or 'border', got {self.padding_mode!r}")
 
@@ -119,6 +130,21 @@ def _conv(cin, cout, k, zero_init):
     return conv
 
 
+def _grouped_conv(convs: nn.ModuleList, x):
+    """The three planes' own convs as one grouped conv: (B, 3, Cin, R, R) -> (B, 3, Cout, R, R).
+
+    The same as stacking `convs[k](x[:, k])` (the parameters stay one Conv2d per plane, so
+    checkpoints are unchanged), in one kernel instead of three plus a stack: on the CPU, with bf16,
+    half the time of a step's convs.
+    """
+    b, p, c, h, w = x.shape
+    first = convs[0]
+    weight = torch.cat([conv.weight for conv in convs])
+    bias = torch.cat([conv.bias for conv in convs])
+    y = F.conv2d(x.reshape(b, p * c, h, w), weight, bias, padding=first.padding, groups=p)
+    return y.view(b, p, -1, *y.shape[-2:])
+
+
 class PlaneConv(nn.Module):
     """One 2D conv per plane; a plane sees only itself."""
 
@@ -127,7 +153,7 @@ class PlaneConv(nn.Module):
         self.convs = nn.ModuleList(_conv(cin, cout, kernel_size, zero_init) for _ in range(3))
 
     def forward(self, x):
-        return torch.stack([conv(x[:, k]) for k, conv in enumerate(self.convs)], dim=1)
+        return _grouped_conv(self.convs, x)
 
 
 def axis_context(x):
@@ -167,10 +193,7 @@ class TriplaneConv(nn.Module):
         self.convs = nn.ModuleList(_conv(3 * cin, cout, kernel_size, zero_init) for _ in range(3))
 
     def forward(self, x):
-        context = axis_context(x)
-        return torch.stack(
-            [conv(torch.cat([x[:, k], context[k]], dim=1)) for k, conv in enumerate(self.convs)], dim=1
-        )
+        return _grouped_conv(self.convs, torch.cat([x, torch.stack(axis_context(x), dim=1)], dim=2))
 
 
 class ResBlock(nn.Module):
@@ -227,15 +250,21 @@ class TriplaneUNet(nn.Module):
 
 
 class ColorMLP(nn.Module):
-    """Sampled triplane features (3 * out_channels) -> hidden -> RGB in [0, 1]."""
+    """Sampled triplane features (3 * out_channels) -> hidden -> 3 values.
 
-    def __init__(self, in_features: int, hidden: int = 64):
+    The colour head squashes them to RGB in [0, 1]; the source-point head returns them as they
+    are, a point in the source's normalized frame.
+    """
+
+    def __init__(self, in_features: int, hidden: int = 64, head: str = "colour"):
         super().__init__()
         self.fc1 = nn.Linear(in_features, hidden)
         self.fc2 = nn.Linear(hidden, 3)
+        self.squash = head == "colour"
 
     def forward(self, x):
-        return torch.sigmoid(self.fc2(F.silu(self.fc1(x))))
+        y = self.fc2(F.silu(self.fc1(x)))
+        return torch.sigmoid(y) if self.squash else y
 
 
 class TriTexNet(nn.Module):
@@ -254,7 +283,7 @@ class TriTexNet(nn.Module):
             cin = cfg.channels
         self.blocks = nn.Sequential(*blocks)
         self.unet = TriplaneUNet(cin, cfg.out_channels, cfg.unet_channels, cfg.groups)
-        self.mlp = ColorMLP(3 * cfg.out_channels, cfg.mlp_hidden)
+        self.mlp = ColorMLP(3 * cfg.out_channels, cfg.mlp_hidden, cfg.head)
 
     def forward(self, feature_triplane):
         """(3, Cin, R, R) -> (3, out_channels, R, R); batched (B, 3, Cin, R, R) -> (B, 3, out, R, R)."""
@@ -272,7 +301,8 @@ class TriTexNet(nn.Module):
         return out if batched else out[0]
 
     def query(self, planes, points):
-        """RGB at 3D points: planes (3, out, R, R) and points (N, 3) -> (N, 3) in [0, 1] (batched alike)."""
+        """The head at 3D points: planes (3, out, R, R) and points (N, 3) -> (N, 3) (batched alike):
+        RGB in [0, 1] (colour head) or points in the source's normalized frame (source-point head)."""
         return self.mlp(triplane.sample(planes, points, padding_mode=self.cfg.padding_mode))
 
 

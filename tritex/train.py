@@ -9,6 +9,7 @@ the network cannot memorise absolute positions.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -26,7 +27,7 @@ from .cameras import random_views
 from .features.pca import PCA, fit_pca
 from .features.store import read_features
 from .io import MeshError, atomic_path, load_mesh, write_bytes_atomic
-from .losses import make_appearance_loss, masked_mse
+from .losses import make_appearance_loss, masked_mse, point_loss
 from .mesh import apply_transform, rotation_matrix
 from .model import ModelConfig, TriTexNet, param_groups
 from .render import RayCaster, albedo, gbuffer
@@ -57,6 +58,7 @@ class TrainConfig:
     resolution: int = 64
     pe_frequencies: int = 4
     feature_dims: int = 16
+    precision: str = "auto"  # of the triplane network's convs: fp32, bf16, or auto (bf16 where the CPU has it natively)
 
     @classmethod
     def from_sections(cls, resolved: dict) -> "TrainConfig":
@@ -197,12 +199,39 @@ def fit_in_bounds(transform: np.ndarray, vertices: np.ndarray, limit: float = 0.
 @dataclass
 class StepResult:
     loss: float
-    mse: float
+    mse: float  # the colour head's MSE; the source-point head's mean point distance
     appearance: float
 
 
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def network_dtype(precision: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype of the triplane network's convs, None for plain fp32.
+
+    `auto` takes bf16 on a CPU with native bf16 (AVX512-BF16 / AMX, where oneDNN's bf16 convs run
+    about twice as fast as fp32 ones) and fp32 elsewhere (GPUs included: not measured there yet).
+    Weights, optimiser state, the MLP and the losses stay fp32.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"train.precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "fp32":
+        return None
+    if precision == "bf16":
+        return torch.bfloat16
+    if device.type == "cpu" and torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        return torch.bfloat16
+    return None
+
+
+STAGES = ("sample", "triplane", "forward", "loss", "backward", "optimizer")
+
+
 class Trainer:
-    """Holds the data, the model and the optimiser; `step()` is one iteration."""
+    """Holds the data, the model and the optimiser; `step()` is one iteration.
+
+    Set `profile` to a dict to have `step()` add the seconds of each of STAGES to it.
+    """
 
     def __init__(self, source_mesh, variants: list[Variant], bank: ViewBank, model: TriTexNet, cfg: TrainConfig):
         self.mesh = source_mesh
@@ -211,11 +240,24 @@ class Trainer:
         self.model = model
         self.cfg = cfg
         self.device = next(model.parameters()).device
+        self.head = model.cfg.head
+        self.dtype = network_dtype(cfg.precision, self.device)
         self.optimizer = torch.optim.Adam(param_groups(model, cfg.lr_network, cfg.lr_mlp))
-        self.app_loss = make_appearance_loss(cfg.appearance_loss, cfg.appearance_weights or None, str(self.device))
+        uses_app = self.head == "colour" and cfg.appearance_weight > 0
+        self.app_loss = make_appearance_loss(cfg.appearance_loss, cfg.appearance_weights or None, str(self.device)) if uses_app else None
         self.rng = np.random.default_rng(cfg.seed)
         self.step_index = 0
         self.history: list[tuple[int, float, float, float]] = []
+        self.profile: dict[str, float] | None = None
+
+    @contextlib.contextmanager
+    def _stage(self, name: str):
+        if self.profile is None:
+            yield
+            return
+        start = time.perf_counter()
+        yield
+        self.profile[name] = self.profile.get(name, 0.0) + time.perf_counter() - start
 
     def feature_triplane(self, variant: Variant, extra: np.ndarray) -> torch.Tensor:
         planes = project(
@@ -224,21 +266,52 @@ class Trainer:
         )
         return torch.from_numpy(planes).to(self.device)
 
+    def output_planes(self, feature_planes: torch.Tensor) -> torch.Tensor:
+        """The network's output triplane (fp32), its convs in the trainer's precision."""
+        if self.dtype is None:
+            return self.model(feature_planes)
+        with torch.autocast(self.device.type, dtype=self.dtype):
+            return self.model(feature_planes).float()
+
     def step(self) -> StepResult:
         cfg = self.cfg
         rng = self.rng
-        variant = self.variants[rng.integers(len(self.variants))]
-        extra = random_similarity(rng, cfg) if cfg.augment else np.eye(4)
-        extra = fit_in_bounds(extra, variant.vertices)
-        to_step = extra @ variant.transform
-        views = rng.choice(self.bank.size, size=min(cfg.views_per_step, self.bank.size), replace=False)
-        mask_np = self.bank.mask[views]
-        pts = apply_transform(self.bank.points[views][mask_np].astype(np.float64), to_step).astype(np.float32)
+        with self._stage("sample"):
+            variant = self.variants[rng.integers(len(self.variants))]
+            extra = random_similarity(rng, cfg) if cfg.augment else np.eye(4)
+            extra = fit_in_bounds(extra, variant.vertices)
+            to_step = extra @ variant.transform
+            views = rng.choice(self.bank.size, size=min(cfg.views_per_step, self.bank.size), replace=False)
+            mask_np = self.bank.mask[views]
+            source_pts = self.bank.points[views][mask_np]
+            pts = apply_transform(source_pts.astype(np.float64), to_step).astype(np.float32)
 
         self.model.train()
-        planes = self.model(self.feature_triplane(variant, extra))
-        colors = self.model.query(planes, torch.from_numpy(pts).to(self.device))
+        with self._stage("triplane"):
+            feature_planes = self.feature_triplane(variant, extra)
+        with self._stage("forward"):
+            planes = self.output_planes(feature_planes)
+            out = self.model.query(planes, torch.from_numpy(pts).to(self.device))
+        with self._stage("loss"):
+            if self.head == "source_point":
+                mse = point_loss(out, torch.from_numpy(source_pts).to(self.device))
+                app = torch.zeros((), device=self.device)
+                loss = mse
+            else:
+                mse, app = self.colour_losses(out, views, mask_np)
+                loss = (mse if cfg.use_mse else 0.0) + cfg.appearance_weight * app
+        with self._stage("backward"):
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+        with self._stage("optimizer"):
+            self.optimizer.step()
+        self.step_index += 1
+        result = StepResult(loss.item(), mse.item(), app.item())
+        self.history.append((self.step_index, result.loss, result.mse, result.appearance))
+        return result
 
+    def colour_losses(self, colors: torch.Tensor, views, mask_np) -> tuple[torch.Tensor, torch.Tensor]:
+        """MSE and L_app of the predicted colours at the hit pixels of `views` against the bank."""
         mask = torch.from_numpy(mask_np).to(self.device)
         gt = torch.from_numpy(self.bank.colors[views]).to(self.device)
         pred = torch.ones_like(gt)
@@ -246,15 +319,8 @@ class Trainer:
         pred_img, gt_img = pred.permute(0, 3, 1, 2), gt.permute(0, 3, 1, 2)
         mask_img = mask[:, None].float()
         mse = masked_mse(pred_img, gt_img, mask_img)
-        app = self.app_loss(pred_img, gt_img, mask_img) if cfg.appearance_weight > 0 else torch.zeros((), device=self.device)
-        loss = (mse if cfg.use_mse else 0.0) + cfg.appearance_weight * app
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        self.step_index += 1
-        result = StepResult(loss.item(), mse.item(), app.item())
-        self.history.append((self.step_index, result.loss, result.mse, result.appearance))
-        return result
+        app = self.app_loss(pred_img, gt_img, mask_img) if self.app_loss is not None else torch.zeros((), device=self.device)
+        return mse, app
 
     # -- checkpoints ------------------------------------------------------------------------
     def state(self) -> dict:
@@ -291,20 +357,26 @@ def surface_samples(vertices, faces, features, count: int, seed: int = 0):
     return np.concatenate([vertices, points]), np.concatenate([features, sampled]).astype(np.float32)
 
 
+
+def source_colours(source_mesh, points: np.ndarray) -> np.ndarray:
+    """The source's own colours at the surface points closest to `points` (its normalized frame)."""
+    from .features.spectral import locate
+
+    face, bary = locate(source_mesh.vertices, source_mesh.faces, np.asarray(points, np.float64))
+    return albedo(source_mesh, face, bary).astype(np.float32)
+
+
 NN_SAMPLES = 30000
 
 
 def reference_colours(source_mesh, vertices, faces, features, count: int = NN_SAMPLES, seed: int = 0) -> dict:
     """Colours of the full-resolution source at dense samples of a feature mesh, with their features:
     the reference of the nearest-neighbour-in-feature baseline."""
-    from .features.spectral import locate
-
     points, feats = surface_samples(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
                                     np.asarray(features, np.float32), count, seed)
-    face, bary = locate(source_mesh.vertices, source_mesh.faces, points)
     return {
         "features": feats.astype(np.float32),
-        "colors": albedo(source_mesh, face, bary).astype(np.float32),
+        "colors": source_colours(source_mesh, points),
         "points": points.astype(np.float32),
         "samples": count,
         "seed": seed,
@@ -374,6 +446,7 @@ def build_model(model_section: dict, cfg: TrainConfig) -> ModelConfig:
         groups=int(model_section["groups"]),
         mlp_hidden=int(model_section["mlp_hidden"]),
         pe_frequencies=cfg.pe_frequencies,
+        head=str(model_section.get("head", "colour")),
     )
 
 
@@ -398,20 +471,38 @@ def train(
 
     out_path = Path(out_path)
     partial = out_path.with_suffix(".partial.pt")
+    from .threads import settings as thread_settings
+
     torch.manual_seed(cfg.seed)
     device = pick_device(cfg.device)
+    threads = thread_settings()
+    print("threads: " + " ".join(f"{k}={v}" for k, v in threads.items()), file=log)
+    setup: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name):
+        nonlocal clock
+        now = time.perf_counter()
+        setup[name] = now - clock
+        clock = now
+
     mesh = load_mesh(source_glb)
     if not mesh.has_appearance:
         raise MeshError(source_glb, "the source has no appearance to learn")
+    lap("source mesh")
     variants, pca, feature_attrs = load_variants(feature_paths, transform_paths, cfg.feature_dims)
     cfg.feature_dims = pca.dims
+    lap("variants")
     bank = build_view_bank(mesh, cfg.view_bank, cfg.view_size, cfg.seed)
+    lap("view bank")
     model_cfg = build_model(model_section, cfg)
     model = TriTexNet(model_cfg).to(device)
     trainer = Trainer(mesh, variants, bank, model, cfg)
+    print(f"head {model_cfg.head}, network precision {'fp32' if trainer.dtype is None else str(trainer.dtype).split('.')[-1]}", file=log)
 
     settings = cfg.settings_hash()
     nn = nn_reference(mesh, variants[0])  # the same at every checkpoint: computed once
+    lap("nn reference")
     if partial.exists():
         try:
             state = read_checkpoint(partial, map_location=device)
@@ -437,6 +528,8 @@ def train(
             "features": feature_attrs,
             "normalization": None if normalization_json is None else read_transform(normalization_json).tolist(),
             "nn": nn,
+            "threads": threads,
+            "setup_seconds": dict(setup),
             **trainer.state(),
         }
 
@@ -456,13 +549,17 @@ def train(
             bar.close()
             return payload(final=False)
     bar.close()
-    print(f"trained {trainer.step_index - start} steps in {time.time() - t0:.1f} s", file=log)
-
+    setup["steps"] = time.time() - t0
+    print(f"trained {trainer.step_index - start} steps in {setup['steps']:.1f} s", file=log)
+    clock = time.perf_counter()
+    write_training_pictures(out_path, trainer)
+    lap("pictures")
     ckpt = payload(final=True)
     ckpt.pop("optimizer_state")  # only a partial checkpoint needs it, to resume
-    write_training_pictures(out_path, trainer)
     save_checkpoint(out_path, ckpt)
+    lap("checkpoint")
     partial.unlink(missing_ok=True)
+    print("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in setup.items()), file=log)
     return ckpt
 
 
@@ -478,13 +575,15 @@ def predict_bank_views(trainer: Trainer, views) -> np.ndarray:
     model = trainer.model
     model.eval()
     source = trainer.variants[0]
-    planes = model(trainer.feature_triplane(source, np.eye(4)))
+    planes = trainer.output_planes(trainer.feature_triplane(source, np.eye(4)))
     out = np.ones((len(views),) + trainer.bank.colors.shape[1:], np.float32)
     for i, v in enumerate(views):
         m = trainer.bank.mask[v]
         pts = torch.from_numpy(trainer.bank.points[v][m]).to(trainer.device)
-        out[i][m] = model.query(planes, pts).cpu().numpy()
+        values = model.query(planes, pts).cpu().numpy()
+        out[i][m] = source_colours(trainer.mesh, values) if trainer.head == "source_point" else values
     return out
+
 
 
 def write_training_pictures(out_path, trainer: Trainer) -> None:
@@ -499,7 +598,8 @@ def write_training_pictures(out_path, trainer: Trainer) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
     if len(hist):
         ax.semilogy(hist[:, 0], hist[:, 1], lw=0.8, label="total")
-        ax.semilogy(hist[:, 0], np.maximum(hist[:, 2], 1e-8), lw=0.8, label="MSE")
+        ax.semilogy(hist[:, 0], np.maximum(hist[:, 2], 1e-8), lw=0.8,
+                    label="point distance" if trainer.head == "source_point" else "MSE")
         if np.any(hist[:, 3] > 0):
             ax.semilogy(hist[:, 0], np.maximum(hist[:, 3], 1e-8), lw=0.8, label=f"L_app ({trainer.cfg.appearance_loss})")
     ax.set_xlabel("step")

@@ -78,14 +78,24 @@ def check_features_match(model: LoadedModel, features: FeatureFile, path) -> Non
             )
 
 
-def network_field(model: LoadedModel, features: FeatureFile, batch_size: int = 65536):
-    """The network's colour field for one target: the triplane is built and run once."""
+def model_head(model: LoadedModel) -> str:
+    return model.net.cfg.head
+
+
+def network_field(model: LoadedModel, features: FeatureFile, batch_size: int = 65536, source: "SourceAsset | None" = None):
+    """The network's colour field for one target: the triplane is built and run once.
+
+    The colour head's values are the colours. The source-point head's are points of the source
+    (its normalized frame), which take the source's own colour at the closest surface point: of
+    the full-resolution source when `source` is given, else of the nearest of the dense surface
+    samples the checkpoint carries (its nn reference).
+    """
     reduced = model.pca.apply(features.features).astype(np.float32)
     planes_in = project(features.vertices, features.faces, reduced, model.resolution, model.pe_frequencies)
     with torch.no_grad():
         planes = model.net(torch.from_numpy(planes_in).to(model.device))
 
-    def color_fn(points: np.ndarray) -> np.ndarray:
+    def values(points: np.ndarray) -> np.ndarray:
         out = np.empty((len(points), 3), np.float32)
         with torch.no_grad():
             for i in range(0, len(points), batch_size):
@@ -93,7 +103,25 @@ def network_field(model: LoadedModel, features: FeatureFile, batch_size: int = 6
                 out[i : i + batch_size] = model.net.query(planes, chunk).cpu().numpy()
         return out
 
-    return color_fn
+    if model_head(model) == "colour":
+        return values
+    lookup = source_point_colours(model, source)
+    return lambda points: lookup(values(points))
+
+
+def source_point_colours(model: LoadedModel, source: "SourceAsset | None"):
+    """Colours of source points: the full-resolution source's texel at the closest surface point,
+    or without the source's files the colour of the nearest sample of the checkpoint's reference."""
+    if source is not None:
+        from .train import source_colours
+
+        return lambda points: source_colours(source.mesh, points)
+    from scipy.spatial import cKDTree
+
+    ref = model.checkpoint["nn"]
+    tree = cKDTree(np.asarray(ref["points"], np.float64))
+    colors = np.asarray(ref["colors"], np.float32)
+    return lambda points: colors[tree.query(np.asarray(points, np.float64))[1]]
 
 
 def nearest_in_features(reference: dict, target_features: np.ndarray, features: FeatureFile):
@@ -208,7 +236,9 @@ def colour_field(model: LoadedModel | None, features: FeatureFile, method: str =
     if method == "network":
         if model is None:
             raise ValueError("method 'network' needs a trained model checkpoint")
-        field = network_field(model, features)
+        field = network_field(model, features, source=source)
+        if model_head(model) == "source_point":
+            return field  # copied colours: the source's own already
         colors = source_palette(model.checkpoint["nn"]["colors"]) if palette == "source" else None
         if colors is not None:
             field = palette_snapped(field, colors)

@@ -1,0 +1,178 @@
+"""Training steps on idle cores and beside one competing CPU-bound process, per thread setting.
+
+Every measurement is a fresh process (the OpenMP wait policy is read when torch loads), set up
+like `tritex train --threads N` sets itself up (`tritex.threads`): it builds a cpu-preset Trainer
+on a demo source (the source's features only, a 12-view bank) and times `--steps` steps after 3
+warm-up steps. "loaded" runs it while this script keeps one competing process busy: a pure-Python
+loop, one core's worth of work, started just before and killed just after (and ending by itself
+after --load-seconds in any case). Settings and load alternate (A, B, A, B ...) for --rounds
+rounds, so a slow minute of a shared machine hits every setting alike.
+
+Settings:
+  spin, 2 threads      torch's defaults: libgomp spins at barriers (no wait-policy variables)
+  passive, 2 threads   OMP_WAIT_POLICY=PASSIVE, GOMP_SPINCOUNT=0, KMP_BLOCKTIME=0 (tritex.threads)
+  passive, 1 thread    the same with one thread
+  (--threads sets the 2; --settings picks a subset)
+
+The goal (issue 16): with one other CPU-bound process, a step at most 2.5x slower than on idle
+cores. The table gives, per setting, the median step on idle cores, beside the load, and their
+ratio, and each loaded median against the best idle median of all settings.
+
+Run: .venv/bin/python benchmarks/bench_train_load.py [--quick] [--steps 20] [--rounds 2]
+Expected time on a quiet 2-core machine: about 3 minutes (--quick: 1 round of 8 steps, about 1.5).
+Writes results/bench/train_load.md and train_load.csv.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import common  # noqa: E402
+
+BUSY = "import time\nend = time.time() + float(__import__('sys').argv[1])\nx = 0\nwhile time.time() < end:\n    x += 1\n"
+SOURCE = "demo:fish/blub.glb"
+
+
+def settings(threads: int) -> dict[str, tuple[int, bool]]:
+    """name -> (threads, passive wait)."""
+    return {f"spin, {threads} threads": (threads, False), f"passive, {threads} threads": (threads, True),
+            "passive, 1 thread": (1, True)}
+
+
+def prepare(work: Path, source: str = SOURCE) -> dict:
+    """Normalized source and its features (cpu preset), made once in `work`."""
+    from tritex.config import resolve
+    from tritex.features import FeatureConfig, extract_to_file
+    from tritex.mesh import normalize_file, simplify_file
+
+    work.mkdir(parents=True, exist_ok=True)
+    files = {"mesh": work / "source.glb", "frame": work / "source.json", "features": work / "source.h5"}
+    if not files["features"].exists():
+        resolved = resolve({"preset": "cpu"})
+        normalize_file(common.mesh_file(source), files["mesh"], files["frame"], require_appearance=True)
+        simplified = simplify_file(files["mesh"], work / "simplified.glb", resolved["simplify"]["faces"])
+        extract_to_file(simplified, FeatureConfig(backends=resolved["features"]["backend"]), files["features"], source)
+    return {k: str(v) for k, v in files.items()}
+
+
+def worker(spec: dict) -> None:
+    """In the measuring process: a cpu-preset Trainer, warm-up, then the timed steps (JSON on stdout)."""
+    from tritex.threads import apply_torch, settings as thread_settings
+
+    apply_torch(spec["threads"])
+    import torch
+
+    from tritex.config import resolve
+    from tritex.io import load_mesh
+    from tritex.model import TriTexNet
+    from tritex.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
+
+    resolved = resolve({"preset": "cpu", "model": {"head": spec.get("head", "colour")}})
+    cfg = TrainConfig.from_sections(resolved)
+    cfg.view_bank = 12
+    if spec.get("precision"):
+        cfg.precision = spec["precision"]
+    mesh = load_mesh(spec["mesh"])
+    variants, pca, _ = load_variants([spec["features"]], [], cfg.feature_dims)
+    cfg.feature_dims = pca.dims
+    bank = build_view_bank(mesh, cfg.view_bank, cfg.view_size, 0)
+    torch.manual_seed(0)
+    trainer = Trainer(mesh, variants, bank, TriTexNet(build_model(resolved["model"], cfg)), cfg)
+    for _ in range(3):
+        trainer.step()
+    trainer.profile = {}
+    times = []
+    for _ in range(spec["steps"]):
+        start = time.perf_counter()
+        trainer.step()
+        times.append(time.perf_counter() - start)
+    print(json.dumps({"times": times, "profile": {k: v / spec["steps"] for k, v in trainer.profile.items()},
+                      "threads": thread_settings()}))
+
+
+def measure(spec: dict, passive: bool, loaded: bool, load_seconds: float) -> dict:
+    from tritex.threads import PASSIVE_WAIT, environment
+
+    base = {k: v for k, v in os.environ.items() if k not in PASSIVE_WAIT}
+    env = common.thread_env(spec["threads"], environment(spec["threads"], base, passive=passive))
+    busy = subprocess.Popen([sys.executable, "-c", BUSY, str(load_seconds)]) if loaded else None
+    try:
+        time.sleep(0.2 if loaded else 0.0)
+        proc = subprocess.run([sys.executable, __file__, "--worker", json.dumps(spec)], env=env, capture_output=True,
+                              text=True, timeout=load_seconds + 60)
+    finally:
+        if busy is not None:
+            busy.kill()
+            busy.wait()
+    if proc.returncode != 0:
+        raise RuntimeError(f"worker failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    p = common.parser(__doc__, "train_load")
+    p.add_argument("--steps", type=int, help="timed steps per measurement (default 20, quick 8)")
+    p.add_argument("--rounds", type=int, help="alternating rounds (default 2, quick 1)")
+    p.add_argument("--settings", nargs="+", help="only these settings (names as in the table)")
+    p.add_argument("--precision", choices=["auto", "fp32", "bf16"], help="train.precision (default: the preset's)")
+    p.add_argument("--load-seconds", type=float, default=240.0, help="the competing process ends by itself after this")
+    p.add_argument("--worker", help=argparse_hidden())
+    a = p.parse_args(argv)
+    if a.worker:
+        return worker(json.loads(a.worker))
+    out = Path(a.out)
+    files = prepare(out / "work" / "train_profile")
+    steps = a.steps or (8 if a.quick else 20)
+    rounds = a.rounds or (1 if a.quick else 2)
+    chosen = {k: v for k, v in settings(a.threads).items() if not a.settings or k in a.settings}
+    samples: dict[tuple[str, str], list[float]] = {}
+    recorded = {}
+    loads = []
+    for r in range(rounds):
+        for name, (threads, passive) in chosen.items():
+            for load in ("idle", "loaded"):
+                spec = {**files, "threads": threads, "steps": steps, "precision": a.precision}
+                loads.append(os.getloadavg()[0])
+                result = measure(spec, passive, load == "loaded", a.load_seconds)
+                samples.setdefault((name, load), []).extend(result["times"])
+                recorded[name] = result["threads"]
+                print(f"# round {r + 1} {name} {load}: median {statistics.median(result['times']):.3f} s/step "
+                      f"(load average {loads[-1]:.2f})", file=sys.stderr, flush=True)
+    best_idle = min(statistics.median(samples[n, "idle"]) for n in chosen)
+    rows = []
+    for name in chosen:
+        idle, loaded = samples[name, "idle"], samples[name, "loaded"]
+        mi, ml = statistics.median(idle), statistics.median(loaded)
+        rows.append({"setting": name, "idle_s": mi, "loaded_s": ml, "loaded_max_s": max(loaded),
+                     "loaded/idle": ml / mi, "loaded/best idle": ml / best_idle,
+                     "goal <= 2.5x": "met" if ml / best_idle <= 2.5 else "NOT met"})
+    thread_rows = [{"setting": n, **t} for n, t in recorded.items()]
+    md = [
+        f"## Training step under load ({'quick' if a.quick else 'full'})\n",
+        f"cpu preset step (R 64, 4 views of 96², source {SOURCE}), {steps} timed steps per measurement, "
+        f"{rounds} alternating rounds; load: one busy pure-Python process. Load average (1 min) before the "
+        f"measurements: {min(loads):.2f}-{max(loads):.2f} (this script's own load included).\n",
+        common.table(rows, digits={"idle_s": 3, "loaded_s": 3, "loaded_max_s": 3, "loaded/idle": 2, "loaded/best idle": 2}),
+        "What each measuring process ran with (`tritex.threads.settings()`):\n",
+        common.table(thread_rows),
+        "## Machine\n\n" + common.machine_markdown(),
+    ]
+    common.write_report(out, "train_load", "\n".join(md), {"": rows})
+
+
+def argparse_hidden():
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+if __name__ == "__main__":
+    main()
