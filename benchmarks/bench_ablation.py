@@ -15,18 +15,24 @@ bench_baselines.py scores:
   w/o L_app            `--no-appearance`
   w/o augmentation     `--no-augment` (train-time) and the source's features only (no
                        preprocessing variants), as the paper's "w/o augmentations"
+  full, fp32 network   the full model trained with `train: {precision: fp32}` (the network's convs
+                       in fp32, as before issue 16; the preset's `auto` takes bf16 where the CPU
+                       has it natively): whether bf16 costs quality
+  source-point head    `model: {head: source_point}`: the network predicts the source point, and
+                       the colour is the full-resolution source's texel there (no palette snap)
+  fmap (no network)    the functional-map transfer (`--method fmap`), which trains nothing
 Each model transfers onto its source's targets (`tritex.transfer.transfer_one`, the config's
 bake settings) and is scored with `tritex.evaluate.evaluate_pair`: PSNR, SSIM, CIEDE2000,
 sharpness, histogram distance, plus SIFID / CLIP with `--inception` / `--clip`; averaged per
 category, then across categories. Rows = variants, as in the paper's table.
 
 Run: .venv/bin/python benchmarks/bench_ablation.py [--quick] [--steps N] [--sources fish3 spot ...]
-         [--inception W] [--clip DIR]
-Expected time on a quiet 2-core machine: per source the workflow's model plus 3 trainings of its
+         [--variants full "source-point head" ...] [--inception W] [--clip DIR]
+Expected time on a quiet 2-core machine: per source the workflow's model plus 5 trainings of its
 own; at the cpu preset's 1,500 steps a training takes 7-9 minutes, so about 2 hours for all four
 sources; `--steps 500` about 3 minutes a training, about 45 minutes for four sources and 20 for
 two (`--sources fish3 spot`, one per category), less where bench_baselines.py trained the
-workflow's models already. --quick (fish3 and cow, aniso, 20 steps, one augmentation: 8 trainings of 20 steps)
+workflow's models already. --quick (fish3 and cow, aniso, 20 steps, one augmentation: 12 trainings of 20 steps)
 takes about 3 minutes quiet (measured 11 minutes on a machine loaded 3-7x).
 The work folder results/bench/work/gt is shared with bench_baselines.py: do not run both at once.
 Writes results/bench/ablation.md, ablation.csv (summary), ablation_pairs.csv, ablation_train.csv, ablation.png.
@@ -41,14 +47,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import common  # noqa: E402
 
-# variant -> (flags of `tritex train`, uses the preprocessing variants) for a model of its own;
-# None: reuses the full model; "workflow": the workflow's model
+# variant -> (flags of `tritex train`, uses the preprocessing variants, config sections laid over the
+# workflow's --settings) for a model of its own; None: reuses the full model (nn) or needs none
+# (fmap); "workflow": the workflow's model
 VARIANTS = {
     "w/o network (nn)": None,
-    "w/o MSE": (["--no-mse"], True),
-    "w/o L_app": (["--no-appearance"], True),
-    "w/o augmentation": (["--no-augment"], False),
+    "w/o MSE": (["--no-mse"], True, {}),
+    "w/o L_app": (["--no-appearance"], True, {}),
+    "w/o augmentation": (["--no-augment"], False, {}),
     "full, no palette snap": None,
+    "full, fp32 network": ([], True, {"train": {"precision": "fp32"}}),
+    "source-point head": ([], True, {"model": {"head": "source_point"}}),
+    "fmap (no network)": None,
     "full": "workflow",
 }
 PAPER = {  # SIFID / CLIP of the paper's ablation table, for reference
@@ -59,6 +69,15 @@ PAPER = {  # SIFID / CLIP of the paper's ablation table, for reference
 
 def slug(variant: str) -> str:
     return variant.replace("/", "").replace(" ", "_").replace("(", "").replace(")", "")
+
+
+def variant_settings(settings: str, overrides: dict) -> str:
+    """The workflow's --settings JSON with a variant's sections laid over it."""
+    import json
+
+    from tritex.config import deep_merge
+
+    return json.dumps(deep_merge(json.loads(settings), overrides), sort_keys=True)
 
 
 def train_variant(work: Path, source: str, variant: str, flags, with_variants: bool, count: int, settings: str,
@@ -82,11 +101,14 @@ def train_variant(work: Path, source: str, variant: str, flags, with_variants: b
 def main(argv=None):
     p = common.parser(__doc__, "ablation")
     p.add_argument("--steps", type=int, help="training steps of every variant (default: the cpu preset's 1500; quick 20)")
+    p.add_argument("--variants", nargs="+", choices=list(VARIANTS), metavar="VARIANT",
+                   help=f"only these rows (default all: {', '.join(VARIANTS)})")
     common.add_evaluation_arguments(p)
     a = p.parse_args(argv)
+    variants = {k: v for k, v in VARIANTS.items() if not a.variants or k in a.variants}
     common.set_threads(a.threads)
     from tritex.config import resolve
-    from tritex.transfer import BakeSettings, load_model, transfer_one
+    from tritex.transfer import BakeSettings, SourceAsset, load_model, transfer_one
 
     out = Path(a.out)
     work, config, pairs = common.gt_work(out, a.steps, a.quick, a.sources)
@@ -102,26 +124,31 @@ def main(argv=None):
     models, train_rows = {}, []
     for source in sources:
         models[source, "full"] = workflow_models[source]
-        for variant, spec in VARIANTS.items():
+        for variant, spec in variants.items():
             if not isinstance(spec, tuple):
                 continue
-            flags, with_variants = spec
+            flags, with_variants, overrides = spec
             models[source, variant], m = train_variant(work, source, variant, flags, with_variants,
-                                                       resolved["augment"]["count"], settings, steps, a.threads)
+                                                       resolved["augment"]["count"], variant_settings(settings, overrides),
+                                                       steps, a.threads)
             train_rows.append({"source": source, "variant": variant, "train_s": m["seconds"], "peak_rss_mb": m["peak_rss_mb"]})
             print(f"# trained {source} {variant}: {m['seconds']:.0f} s", file=sys.stderr, flush=True)
         models[source, "w/o network (nn)"] = models[source, "full, no palette snap"] = models[source, "full"]
 
     rows = []
     for source in sources:
-        for variant in VARIANTS:
-            model = load_model(models[source, variant], "cpu")
-            method = "nn" if variant.startswith("w/o network") else "network"
+        r = work / "results"
+        source_asset = SourceAsset.load(r / "normalized" / f"{source}.glb", r / "features" / f"{source}.h5")
+        for variant in variants:
+            method = "nn" if variant.startswith("w/o network") else "fmap" if variant.startswith("fmap") else "network"
+            model = None if method == "fmap" else load_model(models[source, variant], "cpu")
             palette = "none" if variant.endswith("no palette snap") else resolved["transfer"]["palette"]
+            # the source's files: fmap needs them, the source-point head copies its full-resolution texels
+            asset = source_asset if method == "fmap" or variant == "source-point head" else None
             for pair in (q for q in pairs if q["source"] == source):
                 files = common.gt_prepared(pair, work)
                 glb = out / "work" / "ablation" / slug(variant) / f"{pair['target']}.glb"
-                transfer_one(model, files["mesh"], files["features"], files["frame"], glb, method, bake, palette)
+                transfer_one(model, files["mesh"], files["features"], files["frame"], glb, method, bake, palette, asset)
                 score = common.score_result(pair, work, glb, size, a.inception, a.clip)
                 rows.append({"category": pair["category"], "source": source, "target": pair["target"], "variant": variant} | score)
             print(f"# scored {source} {variant}", file=sys.stderr, flush=True)

@@ -167,3 +167,35 @@ def test_adam_steps_reduce_colour_loss():
     best_constant = ((target - target.mean(dim=0)) ** 2).mean().item()
     assert losses[-1] < 0.5 * losses[0]
     assert losses[-1] < 0.7 * best_constant  # it fits spatial variation, not just the mean colour
+
+
+def test_grouped_plane_convs_equal_one_conv_per_plane():
+    """The grouped conv of PlaneConv / TriplaneConv is each plane's own Conv2d on its own input."""
+    torch.manual_seed(0)
+    x = torch.randn(2, 3, 5, 12, 12)
+    plane = randomise(PlaneConv(5, 7, 3), seed=1)
+    expect = torch.stack([conv(x[:, k]) for k, conv in enumerate(plane.convs)], dim=1)
+    assert torch.allclose(plane(x), expect, atol=1e-5)
+    tri = randomise(TriplaneConv(5, 7, 3), seed=2)
+    context = axis_context(x)
+    expect = torch.stack([conv(torch.cat([x[:, k], context[k]], dim=1)) for k, conv in enumerate(tri.convs)], dim=1)
+    assert torch.allclose(tri(x), expect, atol=1e-5)
+    assert set(plane.state_dict()) == {f"convs.{k}.{w}" for k in range(3) for w in ("weight", "bias")}
+
+
+def test_source_point_head_starts_at_the_query_point():
+    """Untrained, the source-point head maps every point to itself (the nearest-point prior), unsquashed."""
+    cfg = tiny_config(head="source_point")
+    net = randomise(TriTexNet(cfg))
+    torch.nn.init.zeros_(net.mlp.fc2.weight)
+    torch.nn.init.zeros_(net.mlp.fc2.bias)
+    points = torch.rand(40, 3) * 4 - 2  # outside [0, 1] too: no sigmoid
+    planes = net(torch.randn(3, cfg.in_channels, 16, 16))
+    assert torch.equal(net.query(planes, points), points)
+    fresh = TriTexNet(cfg)
+    assert fresh.mlp.fc2.weight.abs().max() == 0 and fresh.mlp.fc2.bias.abs().max() == 0
+    colour = randomise(TriTexNet(tiny_config()))
+    out = colour.query(colour(torch.randn(3, cfg.in_channels, 16, 16)), points)
+    assert out.min() >= 0 and out.max() <= 1
+    with pytest.raises(ValueError, match="head"):
+        tiny_config(head="rgb")

@@ -1,12 +1,16 @@
-"""Training: overfitting works, resumption continues from the saved step, NN baseline is exact on self-transfer."""
+"""Training: overfitting works, resumption continues from the saved step, NN baseline is exact on self-transfer,
+the source-point head copies the source, the CLI's thread settings reach the training process."""
 
 import io
+import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import shared_mesh
+from conftest import shared_mesh, tool_env
 from tritex.features import FeatureConfig, extract_features, feature_attrs
 from tritex.features.store import read_features, write_features
 from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file
@@ -65,21 +69,24 @@ def test_overfitting_cuts_the_loss(prepared):
     assert loaded["train_config"]["feature_dims"] == 8 and loaded["pca"]["components"].shape[0] == 8
 
 
-def test_resumed_run_continues_from_saved_step(prepared):
+@pytest.mark.parametrize("head", ["colour", "source_point"])
+def test_resumed_run_continues_from_saved_step(prepared, head):
     tmp, paths, transforms = prepared
     cfg = small_config(steps=40, checkpoint_every=10)
-    out = tmp / "resume.pt"
-    train(tmp / "n.glb", paths, transforms, out, cfg, MODEL_SECTION, log=io.StringIO(), stop_after=25)
+    section = MODEL_SECTION | {"head": head}
+    out = tmp / f"resume_{head}.pt"
+    train(tmp / "n.glb", paths, transforms, out, cfg, section, log=io.StringIO(), stop_after=25)
     partial = out.with_suffix(".partial.pt")
     assert partial.exists() and not out.exists()
     assert torch.load(partial, weights_only=False)["step"] == 25
     log = io.StringIO()
-    resumed = train(tmp / "n.glb", paths, transforms, out, cfg, MODEL_SECTION, log=log)
+    resumed = train(tmp / "n.glb", paths, transforms, out, cfg, section, log=log)
     assert "resuming from" in log.getvalue() and "at step 25" in log.getvalue()
     assert [h[0] for h in resumed["history"]] == list(range(1, 41))
     assert out.exists() and not partial.exists()
+    assert resumed["model_config"]["head"] == head
     # The resumed run is the uninterrupted run: same RNG stream, same weights.
-    straight = train(tmp / "n.glb", paths, transforms, tmp / "straight.pt", cfg, MODEL_SECTION, log=io.StringIO())
+    straight = train(tmp / "n.glb", paths, transforms, tmp / f"straight_{head}.pt", cfg, section, log=io.StringIO())
     for k, v in straight["model_state"].items():
         assert torch.allclose(v, resumed["model_state"][k], atol=1e-5), k
 
@@ -124,3 +131,54 @@ def test_ablation_switches_change_the_loss(prepared):
     no_mse = train(tmp / "n.glb", paths[:1], [], tmp / "nomse.pt", small_config(steps=5, use_mse=False),
                    MODEL_SECTION, log=io.StringIO())
     assert all(abs(h[1] - 0.2 * h[3]) < 1e-6 for h in no_mse["history"])
+
+
+def self_transfer_psnr(model_path, mesh_path, features_path, source=None) -> float:
+    """PSNR of a model's field on its own source, at the hit pixels of views it was not trained on."""
+    from tritex.io import load_mesh
+    from tritex.train import build_view_bank
+    from tritex.transfer import network_field
+
+    bank = build_view_bank(load_mesh(mesh_path), 8, 64, seed=99)
+    field = network_field(load_model(model_path, "cpu"), read_features(features_path), source=source)
+    err = np.mean((field(bank.points[bank.mask]) - bank.colors[bank.mask]) ** 2)
+    return float(-10 * np.log10(max(err, 1e-10)))
+
+
+def test_source_point_head_copies_the_source(prepared):
+    """Trained on the source and a preprocessing variant (scaled and rotated: the head must undo it to
+    find the source point), the head reproduces the source on self-transfer with the source's texels."""
+    from tritex.transfer import SourceAsset
+
+    tmp, paths, transforms = prepared
+    cfg = small_config(augment=False, steps=500, lr_network=1e-3, lr_mlp=1e-3)
+    out = tmp / "source_point.pt"
+    ckpt = train(tmp / "n.glb", paths, transforms, out, cfg, MODEL_SECTION | {"head": "source_point"}, tmp / "n.json",
+                 log=io.StringIO())
+    distance = np.array([h[2] for h in ckpt["history"]])
+    assert distance[-50:].mean() < distance[:10].mean() / 4  # it learned to undo the variant's transform
+    assert all(h[3] == 0.0 for h in ckpt["history"])  # no colour loss for a point head
+    assert load_model(out, "cpu").net.cfg.head == "source_point"
+    psnr = self_transfer_psnr(out, tmp / "n.glb", paths[0], SourceAsset.load(tmp / "n.glb", paths[0]))
+    assert psnr >= 28.0, psnr
+
+
+def test_train_command_applies_the_thread_settings(prepared):
+    """`tritex train --threads 1` runs torch with one intra-op and one inter-op thread and OpenMP's
+    passive wait, as read back inside the training process (the checkpoint records them)."""
+    from tritex.threads import PASSIVE_WAIT, THREAD_VARS
+
+    tmp, paths, transforms = prepared
+    settings = {"train": {"steps": 2, "views_per_step": 2, "view_size": 32, "view_bank": 4, "checkpoint_every": 2},
+                "model": MODEL_SECTION, "triplane": {"resolution": 16, "pe_frequencies": 2}, "features": {"dims": 8}}
+    env = {k: v for k, v in tool_env().items() if k not in PASSIVE_WAIT and k not in THREAD_VARS}
+    out = tmp / "threads.pt"
+    proc = subprocess.run([sys.executable, "-m", "tritex", "train", str(tmp / "n.glb"), str(out), "--features", str(paths[0]),
+                           "--settings", json.dumps(settings), "--threads", "1"], env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "threads: torch_threads=1 interop_threads=1" in proc.stderr
+    recorded = load_checkpoint(out)["threads"]
+    assert recorded["torch_threads"] == 1 and recorded["interop_threads"] == 1
+    assert all(recorded[var] == "1" for var in THREAD_VARS)
+    assert all(recorded[key] == value for key, value in PASSIVE_WAIT.items())

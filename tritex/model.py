@@ -10,8 +10,8 @@ second, so XY is (C, y, x), XZ is (C, z, x) and YZ is (C, z, y).
          GroupNorm + SiLU, zero-initialised output conv) -> (3, out_channels, R, R)
     colour at a 3D point = ColorMLP(triplane.sample(planes, point))   (3 * out_channels -> RGB)
 
-`head: source_point` keeps the network and the MLP but returns the MLP's 3 values unsquashed: the
-point of the source (its normalized frame) the query point corresponds to. Its colour is then the
+`head: source_point` keeps the network and the MLP but returns the query point plus the MLP's 3
+values, unsquashed: the point of the source (its normalized frame) the query point corresponds to. Its colour is then the
 source's own texel at the closest source surface point (`tritex.transfer.network_field`), so the
 result is copied, not regressed, and stays as sharp as the source.
 
@@ -261,6 +261,9 @@ class ColorMLP(nn.Module):
         self.fc1 = nn.Linear(in_features, hidden)
         self.fc2 = nn.Linear(hidden, 3)
         self.squash = head == "colour"
+        if not self.squash:  # the source-point head starts as the identity (see TriTexNet.query)
+            nn.init.zeros_(self.fc2.weight)
+            nn.init.zeros_(self.fc2.bias)
 
     def forward(self, x):
         y = self.fc2(F.silu(self.fc1(x)))
@@ -302,8 +305,15 @@ class TriTexNet(nn.Module):
 
     def query(self, planes, points):
         """The head at 3D points: planes (3, out, R, R) and points (N, 3) -> (N, 3) (batched alike):
-        RGB in [0, 1] (colour head) or points in the source's normalized frame (source-point head)."""
-        return self.mlp(triplane.sample(planes, points, padding_mode=self.cfg.padding_mode))
+        RGB in [0, 1] (colour head) or points in the source's normalized frame (source-point head).
+
+        The source-point head predicts an offset from the query point: a target of the category
+        shares its source's orientation and normalized frame, so "the same place" is the prior
+        (the nearest-point map), and the network learns where and how far the source part lies
+        elsewhere. Its zero-initialised last layer starts it at that prior.
+        """
+        out = self.mlp(triplane.sample(planes, points, padding_mode=self.cfg.padding_mode))
+        return out if self.cfg.head == "colour" else out + points.to(out.dtype)
 
 
 def param_groups(model: TriTexNet, lr_network: float = 1e-2, lr_mlp: float = 1e-3) -> list[dict]:
