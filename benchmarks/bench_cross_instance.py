@@ -3,11 +3,13 @@
 Pairs: spot -> cow, pig, horse and blub -> clownfish, shark (resources/demo, spot turned 180
 degrees as in config.yaml). Each source is prepared like the workflow prepares it; `network` is
 a cpu-preset model trained for --steps steps on the source alone (no augmented variants, so it
-is weaker than the workflow's), `nn` and `fmap` need no training. Per pair one PNG: rows source,
-network, nn, fmap (four turntable views each) and the correspondence picture, in docs/cross_instance/.
+is weaker than the workflow's), one per head of --heads (the colour head regresses colours, the
+source-point head copies the source's texels), `nn` and `fmap` need no training. Per pair one PNG:
+rows source, the network per head, nn, fmap (four turntable views each) and the correspondence
+picture, in docs/cross_instance/.
 The sheets are for eyes: whether parts land on the matching parts is judged by looking at them.
 
-Run: .venv/bin/python benchmarks/bench_cross_instance.py [--steps 300] [--quick]
+Run: .venv/bin/python benchmarks/bench_cross_instance.py [--steps 300] [--heads colour source_point] [--quick]
 Writes docs/cross_instance/{source}_{target}.png and results/bench/cross_instance.md (timings).
 """
 
@@ -29,6 +31,8 @@ ROTATION = {"spot": (0.0, 180.0, 0.0)}
 def main(argv=None):
     p = common.parser(__doc__, "cross_instance")
     p.add_argument("--steps", type=int, default=300, help="training steps of the network (default 300)")
+    p.add_argument("--heads", nargs="+", default=["colour", "source_point"], choices=["colour", "source_point"],
+                   help="the network's heads, one model and one row each (default both)")
     p.add_argument("--sheets", default=str(common.REPO / "docs" / "cross_instance"), help="output folder of the PNGs")
     a = p.parse_args(argv)
     common.set_threads(a.threads)
@@ -66,24 +70,27 @@ def main(argv=None):
     for src_name, targets in PAIRS.items():
         src = prepare(src_name)
         source = SourceAsset.load(src[0], src[1])
-        model_path = work / src_name / f"model_{steps}.pt"
-        if not model_path.exists():
-            cfg = TrainConfig.from_sections(resolved)
-            cfg.steps, cfg.checkpoint_every = steps, steps
-            (_, seconds) = common.timed(train, src[0], [src[1]], [], model_path, cfg, resolved["model"], src[2], "cpu",
-                                        log=io.StringIO())
-            timings.append({"what": f"train {src_name} ({steps} steps)", "seconds": seconds})
-        model = load_model(model_path, "cpu")
+        models = {}
+        for head in a.heads:
+            model_path = work / src_name / (f"model_{steps}.pt" if head == "colour" else f"model_{head}_{steps}.pt")
+            if not model_path.exists():
+                cfg = TrainConfig.from_sections(resolved)
+                cfg.steps, cfg.checkpoint_every = steps, steps
+                (_, seconds) = common.timed(train, src[0], [src[1]], [], model_path, cfg, resolved["model"] | {"head": head},
+                                            src[2], "cpu", log=io.StringIO())
+                timings.append({"what": f"train {src_name} {head} head ({steps} steps)", "seconds": seconds})
+            models[head] = load_model(model_path, "cpu")
+        methods = [(f"network ({head.replace('_', ' ')} head)", "network", m) for head, m in models.items()]
         for tgt_name in targets:
             tgt = prepare(tgt_name)
             rows = [_label(turntable(load_mesh(src[0]), size), f"source {src_name}")]
-            for method, m in (("network", model), ("nn", None), ("fmap", None)):
-                out = work / "results" / f"{src_name}_{tgt_name}_{method}.glb"
+            for label, method, m in (*methods, ("nn", "nn", None), ("fmap", "fmap", None)):
+                out = work / "results" / f"{src_name}_{tgt_name}_{label.split(' ')[0]}{'_' + m.net.cfg.head if m else ''}.glb"
                 (_, seconds) = common.timed(transfer_one, m, tgt[0], tgt[1], None, out, method, settings,
                                             resolved["transfer"]["palette"] if method == "network" else "none", source, "auto",
                                             None, work / f"{src_name}_{tgt_name}.map.h5" if method == "fmap" else None)
-                timings.append({"what": f"{src_name} -> {tgt_name} {method}", "seconds": seconds})
-                rows.append(_label(turntable(load_mesh(out), size), f"{method}"))
+                timings.append({"what": f"{src_name} -> {tgt_name} {label}", "seconds": seconds})
+                rows.append(_label(turntable(load_mesh(out), size), label))
             picture = map_picture(src[0], tgt[0], src[1], tgt[1], work / f"{src_name}_{tgt_name}.map.h5",
                                   work / f"{src_name}_{tgt_name}_map.png", size)
             width = rows[0].shape[1]
@@ -91,7 +98,7 @@ def main(argv=None):
             rows.append(np.concatenate([picture[:, :width], pad], axis=1))
             _save_png(np.concatenate(rows, axis=0), sheets / f"{src_name}_{tgt_name}.png")
             print(f"sheet {src_name} -> {tgt_name}", flush=True)
-    markdown = "\n\n".join(["# Cross-instance contact sheets", f"Network: {steps} steps on the source alone.",
+    markdown = "\n\n".join(["# Cross-instance contact sheets", f"Network: {steps} steps on the source alone, heads {', '.join(a.heads)}.",
                             common.table(timings, digits={"seconds": 1}), "## Machine\n\n" + common.machine_markdown()])
     common.write_report(a.out, "cross_instance", markdown, {"": common.fmt_rows(timings, {"seconds": 2})})
 

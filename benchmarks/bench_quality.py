@@ -7,7 +7,9 @@ results against ground truth on the 10 evaluation views. The nearest-neighbour-i
 baseline (`--method nn`) is scored on the same targets from the same model file, and so is the
 network without the palette snap (`raw`: `--palette none`), to show what the snap changes.
 
-    .venv/bin/python benchmarks/bench_quality.py [--meshes fish3 spot ...] [--steps N] [--out DIR]
+    .venv/bin/python benchmarks/bench_quality.py [--meshes fish3 spot ...] [--steps N] [--head source_point] [--out DIR]
+
+With --head source_point the workflow trains the source-point head; everything goes to DIR/source_point.
 
 Prints a markdown table and writes it with a CSV to DIR (default results/bench/quality).
 """
@@ -30,7 +32,7 @@ sys.path.insert(0, str(REPO))
 
 from tritex.deform import make_benchmark  # noqa: E402
 from tritex.evaluate import evaluate_pair, markdown_table  # noqa: E402
-from tritex.transfer import BakeSettings, load_model, transfer_one  # noqa: E402
+from tritex.transfer import BakeSettings, SourceAsset, load_model, transfer_one  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
 SOURCES = {
@@ -65,7 +67,7 @@ def train_seconds(work: Path, name: str) -> tuple[float, float]:
     return float(row["s"]), float(row["max_rss"])
 
 
-def bench_source(name: str, out: Path, steps: int | None) -> list[dict]:
+def bench_source(name: str, out: Path, steps: int | None, head: str = "colour") -> list[dict]:
     rel, kind = SOURCES[name]
     work = out / name
     work.mkdir(parents=True, exist_ok=True)
@@ -77,10 +79,13 @@ def bench_source(name: str, out: Path, steps: int | None) -> list[dict]:
               "evaluation": {"ground_truth": gt}}
     if steps:
         config["train"] = {"steps": steps}
+    if head != "colour":
+        config["model"] = {"head": head}
     wanted = [f"results/eval/pairs/{name}/{name}/{t}.json" for t in targets]
     wall = run_workflow(work, config, wanted)
     train_s, train_rss = train_seconds(work, name)
     model = load_model(work / "results" / "models" / name / f"{name}.pt", "cpu")
+    source = SourceAsset.load(work / "results" / "normalized" / f"{name}.glb", work / "results" / "features" / f"{name}.h5")
     result = []
     for t in targets:
         net = json.loads((work / "results" / "eval" / "pairs" / name / name / f"{t}.json").read_text())
@@ -89,7 +94,8 @@ def bench_source(name: str, out: Path, steps: int | None) -> list[dict]:
         scored = {}
         for label, method, palette in (("nn", "nn", "none"), ("raw", "network", "none")):
             glb = work / label / f"{t}.glb"
-            transfer_one(model, *prepared, glb, method, BakeSettings(), palette)
+            # the source-point head copies the full-resolution source's texels, as in the workflow
+            transfer_one(model, *prepared, glb, method, BakeSettings(), palette, source if method == "network" else None)
             scored[label] = evaluate_pair(work / "results" / "normalized" / f"{name}.glb", glb,
                                           work / "results" / "normalized" / f"{t}.json", gt.get(t, str(src)))
         nn, raw = scored["nn"], scored["raw"]
@@ -109,13 +115,14 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--meshes", nargs="+", default=["fish3", "cow", "spot", "blub", "fox"], choices=sorted(SOURCES))
     parser.add_argument("--steps", type=int, help="override train.steps (default: the cpu preset's)")
+    parser.add_argument("--head", default="colour", choices=["colour", "source_point"], help="model.head (default colour)")
     parser.add_argument("--out", default=str(REPO / "results" / "bench" / "quality"))
     args = parser.parse_args(argv)
-    out = Path(args.out)
+    out = Path(args.out) if args.head == "colour" else Path(args.out) / args.head
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in args.meshes:
-        rows += bench_source(name, out, args.steps)
+        rows += bench_source(name, out, args.steps, args.head)
         print(markdown_table(rows[-len(DEFORMATIONS) - 1:], list(rows[0])), flush=True)
     cols = list(rows[0])
     with open(out / "quality.csv", "w", newline="") as fh:
