@@ -148,7 +148,7 @@ def self_transfer_psnr(model_path, mesh_path, features_path, source=None) -> flo
 def test_source_point_head_copies_the_source(prepared):
     """Trained on the source and a preprocessing variant (scaled and rotated: the head must undo it to
     find the source point), the head reproduces the source on self-transfer with the source's texels."""
-    from tritex.transfer import SourceAsset
+    from tritex.transfer import SourceAsset, source_point_colours
 
     tmp, paths, transforms = prepared
     cfg = small_config(augment=False, steps=500, lr_network=1e-3, lr_mlp=1e-3)
@@ -158,9 +158,13 @@ def test_source_point_head_copies_the_source(prepared):
     distance = np.array([h[2] for h in ckpt["history"]])
     assert distance[-50:].mean() < distance[:10].mean() / 4  # it learned to undo the variant's transform
     assert all(h[3] == 0.0 for h in ckpt["history"])  # no colour loss for a point head
-    assert load_model(out, "cpu").net.cfg.head == "source_point"
+    model = load_model(out, "cpu")
+    assert model.net.cfg.head == "source_point"
     psnr = self_transfer_psnr(out, tmp / "n.glb", paths[0], SourceAsset.load(tmp / "n.glb", paths[0]))
     assert psnr >= 28.0, psnr
+    # Without the source's files a source point takes the colour of the nearest sample the checkpoint carries.
+    ref = model.checkpoint["nn"]
+    assert np.array_equal(source_point_colours(model, None)(np.asarray(ref["points"])), np.asarray(ref["colors"]))
 
 
 def test_train_command_applies_the_thread_settings(prepared):
