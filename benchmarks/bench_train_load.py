@@ -16,7 +16,9 @@ Settings:
 
 The goal (issue 16): with one other CPU-bound process, a step at most 2.5x slower than on idle
 cores. The table gives, per setting, the median step on idle cores, beside the load, and their
-ratio, and each loaded median against the best idle median of all settings.
+ratio, and each loaded median against the best idle median of all settings; the slowest single
+step of each shows how steady a setting is (on a shared machine "idle" means without this script's
+competing process only).
 
 Run: .venv/bin/python benchmarks/bench_train_load.py [--quick] [--steps 20] [--rounds 2]
 Expected time on a quiet 2-core machine: about 3 minutes (--quick: 1 round of 8 steps, about 1.5).
@@ -151,7 +153,7 @@ def main(argv=None):
     for name in chosen:
         idle, loaded = samples[name, "idle"], samples[name, "loaded"]
         mi, ml = statistics.median(idle), statistics.median(loaded)
-        rows.append({"setting": name, "idle_s": mi, "loaded_s": ml, "loaded_max_s": max(loaded),
+        rows.append({"setting": name, "idle_s": mi, "idle_max_s": max(idle), "loaded_s": ml, "loaded_max_s": max(loaded),
                      "loaded/idle": ml / mi, "loaded/best idle": ml / best_idle,
                      "goal <= 2.5x": "met" if ml / best_idle <= 2.5 else "NOT met"})
     thread_rows = [{"setting": n, **t} for n, t in recorded.items()]
@@ -160,7 +162,7 @@ def main(argv=None):
         f"cpu preset step (R 64, 4 views of 96², source {SOURCE}), {steps} timed steps per measurement, "
         f"{rounds} alternating rounds; load: one busy pure-Python process. Load average (1 min) before the "
         f"measurements: {min(loads):.2f}-{max(loads):.2f} (this script's own load included).\n",
-        common.table(rows, digits={"idle_s": 3, "loaded_s": 3, "loaded_max_s": 3, "loaded/idle": 2, "loaded/best idle": 2}),
+        common.table(rows, digits={"idle_s": 3, "idle_max_s": 3, "loaded_s": 3, "loaded_max_s": 3, "loaded/idle": 2, "loaded/best idle": 2}),
         "What each measuring process ran with (`tritex.threads.settings()`):\n",
         common.table(thread_rows),
         "## Machine\n\n" + common.machine_markdown(),
