@@ -554,13 +554,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .config import ConfigError
-    from .io import MeshError, WriteError
+    args = build_parser().parse_args(argv)
+    _set_threads(args.threads)  # before numpy (tritex.io) and torch load their thread pools
 
     import warnings
 
-    args = build_parser().parse_args(argv)
-    _set_threads(args.threads)
+    from .config import ConfigError
+    from .io import MeshError, WriteError
+
     try:
         with warnings.catch_warnings():
             warnings.showwarning = lambda message, *rest, **kw: print(
