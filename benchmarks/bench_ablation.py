@@ -20,6 +20,10 @@ bench_baselines.py scores:
                        has it natively): whether bf16 costs quality
   source-point head    `model: {head: source_point}`: the network predicts the source point, and
                        the colour is the full-resolution source's texel there (no palette snap)
+  source-point head, w/o train-time augmentation
+                       the same head trained with `--no-augment` (the preprocessing variants
+                       kept): the random similarity asks the head to undo it, which the colour
+                       head, whose target does not move, never has to
   fmap (no network)    the functional-map transfer (`--method fmap`), which trains nothing
 Each model transfers onto its source's targets (`tritex.transfer.transfer_one`, the config's
 bake settings) and is scored with `tritex.evaluate.evaluate_pair`: PSNR, SSIM, CIEDE2000,
@@ -58,6 +62,7 @@ VARIANTS = {
     "full, no palette snap": None,
     "full, fp32 network": ([], True, {"train": {"precision": "fp32"}}),
     "source-point head": ([], True, {"model": {"head": "source_point"}}),
+    "source-point head, w/o train-time augmentation": (["--no-augment"], True, {"model": {"head": "source_point"}}),
     "fmap (no network)": None,
     "full": "workflow",
 }
@@ -144,7 +149,7 @@ def main(argv=None):
             model = None if method == "fmap" else load_model(models[source, variant], "cpu")
             palette = "none" if variant.endswith("no palette snap") else resolved["transfer"]["palette"]
             # the source's files: fmap needs them, the source-point head copies its full-resolution texels
-            asset = source_asset if method == "fmap" or variant == "source-point head" else None
+            asset = source_asset if method == "fmap" or variant.startswith("source-point head") else None
             for pair in (q for q in pairs if q["source"] == source):
                 files = common.gt_prepared(pair, work)
                 glb = out / "work" / "ablation" / slug(variant) / f"{pair['target']}.glb"
