@@ -11,7 +11,11 @@ rounds, so a slow minute of a shared machine hits every setting alike.
 Settings:
   spin, 2 threads      torch's defaults: libgomp spins at barriers (no wait-policy variables)
   passive, 2 threads   OMP_WAIT_POLICY=PASSIVE, GOMP_SPINCOUNT=0, KMP_BLOCKTIME=0 (tritex.threads)
-  passive, 1 thread    the same with one thread
+  short spin, 2 threads  GOMP_SPINCOUNT=10000, KMP_BLOCKTIME=1: spin briefly, then sleep
+  passive, 1 thread    passive with one thread
+  tritex train         what `tritex train --threads 2` does: short spin and the ThreadTuner,
+                       which every 100 steps runs 4 steps at 2 and 4 at 1 threads and keeps the
+                       faster (here every 20 steps, so that a measurement sees it choose)
   (--threads sets the 2; --settings picks a subset)
 
 The goal (issue 16): with one other CPU-bound process, a step at most 2.5x slower than on idle
@@ -43,10 +47,15 @@ BUSY = "import time\nend = time.time() + float(__import__('sys').argv[1])\nx = 0
 SOURCE = "demo:fish/blub.glb"
 
 
-def settings(threads: int) -> dict[str, tuple[int, bool]]:
-    """name -> (threads, passive wait)."""
-    return {f"spin, {threads} threads": (threads, False), f"passive, {threads} threads": (threads, True),
-            "passive, 1 thread": (1, True)}
+def settings(threads: int) -> dict[str, tuple[int, dict, bool]]:
+    """name -> (threads, wait-policy variables, thread tuner on)."""
+    from tritex.threads import PASSIVE_WAIT, SHORT_SPIN
+
+    return {f"spin, {threads} threads": (threads, {}, False),
+            f"passive, {threads} threads": (threads, dict(PASSIVE_WAIT), False),
+            f"short spin, {threads} threads": (threads, dict(SHORT_SPIN), False),
+            "passive, 1 thread": (1, dict(PASSIVE_WAIT), False),
+            f"tritex train: short spin + tuner ({threads} or 1)": (threads, dict(SHORT_SPIN), True)}
 
 
 def prepare(work: Path, source: str = SOURCE) -> dict:
@@ -67,7 +76,7 @@ def prepare(work: Path, source: str = SOURCE) -> dict:
 
 def worker(spec: dict) -> None:
     """In the measuring process: a cpu-preset Trainer, warm-up, then the timed steps (JSON on stdout)."""
-    from tritex.threads import apply_torch, settings as thread_settings
+    from tritex.threads import ThreadTuner, apply_torch, settings as thread_settings
 
     apply_torch(spec["threads"])
     import torch
@@ -92,19 +101,22 @@ def worker(spec: dict) -> None:
         trainer.step()
     trainer.profile = {}
     times = []
-    for _ in range(spec["steps"]):
+    tuner = ThreadTuner(spec["threads"] if spec.get("tuner") else None, every=20)
+    for ran in range(spec["steps"]):
+        tuner.before(ran, ran)
         start = time.perf_counter()
         trainer.step()
         times.append(time.perf_counter() - start)
+        tuner.after(ran, times[-1])
     print(json.dumps({"times": times, "profile": {k: v / spec["steps"] for k, v in trainer.profile.items()},
                       "threads": thread_settings()}))
 
 
-def measure(spec: dict, passive: bool, loaded: bool, load_seconds: float) -> dict:
-    from tritex.threads import PASSIVE_WAIT, environment
+def measure(spec: dict, wait: dict, loaded: bool, load_seconds: float) -> dict:
+    from tritex.threads import WAIT_VARS, environment
 
-    base = {k: v for k, v in os.environ.items() if k not in PASSIVE_WAIT}
-    env = common.thread_env(spec["threads"], environment(spec["threads"], base, passive=passive))
+    base = {k: v for k, v in os.environ.items() if k not in WAIT_VARS}
+    env = common.thread_env(spec["threads"], environment(spec["threads"], base, wait=wait))
     busy = subprocess.Popen([sys.executable, "-c", BUSY, str(load_seconds)]) if loaded else None
     try:
         time.sleep(0.2 if loaded else 0.0)
@@ -121,7 +133,7 @@ def measure(spec: dict, passive: bool, loaded: bool, load_seconds: float) -> dic
 
 def main(argv=None):
     p = common.parser(__doc__, "train_load")
-    p.add_argument("--steps", type=int, help="timed steps per measurement (default 20, quick 8)")
+    p.add_argument("--steps", type=int, help="timed steps per measurement (default 30, quick 12)")
     p.add_argument("--rounds", type=int, help="alternating rounds (default 2, quick 1)")
     p.add_argument("--settings", nargs="+", help="only these settings (names as in the table)")
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"], help="train.precision (default: the preset's)")
@@ -132,18 +144,18 @@ def main(argv=None):
         return worker(json.loads(a.worker))
     out = Path(a.out)
     files = prepare(out / "work" / "train_profile")
-    steps = a.steps or (8 if a.quick else 20)
+    steps = a.steps or (12 if a.quick else 30)
     rounds = a.rounds or (1 if a.quick else 2)
     chosen = {k: v for k, v in settings(a.threads).items() if not a.settings or k in a.settings}
     samples: dict[tuple[str, str], list[float]] = {}
     recorded = {}
     loads = []
     for r in range(rounds):
-        for name, (threads, passive) in chosen.items():
+        for name, (threads, wait, tuned) in chosen.items():
             for load in ("idle", "loaded"):
-                spec = {**files, "threads": threads, "steps": steps, "precision": a.precision}
+                spec = {**files, "threads": threads, "steps": steps, "precision": a.precision, "tuner": tuned}
                 loads.append(os.getloadavg()[0])
-                result = measure(spec, passive, load == "loaded", a.load_seconds)
+                result = measure(spec, wait, load == "loaded", a.load_seconds)
                 samples.setdefault((name, load), []).extend(result["times"])
                 recorded[name] = result["threads"]
                 print(f"# round {r + 1} {name} {load}: median {statistics.median(result['times']):.3f} s/step "

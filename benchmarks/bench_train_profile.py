@@ -9,8 +9,9 @@ a 12-view bank):
            `PlaneConv`/`TriplaneConv.forward`, kept here as reference code)
   after    the package as it is: grouped per-plane convs, the preset's `train.precision`
            (auto: bf16 on CPUs with native bf16, else fp32)
-Both run in this process with OpenMP's passive wait (as `tritex train` now runs), so the table
-shows what the code changes cut; what the wait policy does is bench_train_load.py's subject.
+Both run in this process with the wait policy `tritex train` now sets (a short spin) and a fixed
+thread count, so the table shows what the code changes cut; what the wait policy and the thread
+tuner do is bench_train_load.py's subject.
 (--head source_point profiles the source-point head instead.)
 
 Part 2 (`--command`): the whole `tritex train` command on the demo source with the cpu preset and
@@ -19,7 +20,7 @@ its preprocessing variants (5, --quick 1), in a fresh process: wall time, the co
 the rest of the wall time is interpreter start and imports), peak RSS. --rev REV runs the same
 command from a `git archive` of REV too (e.g. --rev main for before/after; one after the other,
 so run it on a quiet machine), each revision with
-its own thread set-up (main: spinning OpenMP wait).
+its own thread set-up (main: libgomp's default spin, no thread tuner).
 The goal (issue 16): <= 5 minutes for the cpu preset on a <= 20k-face source on 2 idle cores.
 
 Run: .venv/bin/python benchmarks/bench_train_profile.py [--quick] [--steps 20] [--rounds 3]
@@ -45,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tritex.threads import configure  # noqa: E402
 
-configure(None)  # OpenMP's passive wait, as `tritex train` runs, before torch loads
+configure(None)  # OpenMP's wait policy as `tritex train` sets it, before torch loads
 
 import common  # noqa: E402
 from bench_train_load import SOURCE, prepare  # noqa: E402
@@ -174,10 +175,10 @@ def run_command(code: Path, files: dict, features, transforms, out: Path, steps:
         argv += ["--steps", str(steps)]
     if head != "colour":
         argv += ["--settings", json.dumps({"model": {"head": head}})]
-    from tritex.threads import PASSIVE_WAIT
+    from tritex.threads import WAIT_VARS
 
-    # not this process's passive wait: each revision's command sets up its own threads, as a user runs it
-    env = {k: v for k, v in common.thread_env(threads).items() if k not in PASSIVE_WAIT} | {"PYTHONPATH": str(code)}
+    # not this process's wait policy: each revision's command sets up its own threads, as a user runs it
+    env = {k: v for k, v in common.thread_env(threads).items() if k not in WAIT_VARS} | {"PYTHONPATH": str(code)}
     out.with_suffix(".partial.pt").unlink(missing_ok=True)
     start = time.perf_counter()
     proc = subprocess.run(["/usr/bin/time", "-f", "MAXRSS %M", *argv], env=env, capture_output=True, text=True)

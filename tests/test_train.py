@@ -169,13 +169,13 @@ def test_source_point_head_copies_the_source(prepared):
 
 def test_train_command_applies_the_thread_settings(prepared):
     """`tritex train --threads 1` runs torch with one intra-op and one inter-op thread and OpenMP's
-    passive wait, as read back inside the training process (the checkpoint records them)."""
-    from tritex.threads import PASSIVE_WAIT, THREAD_VARS
+    short spin, as read back inside the training process (the checkpoint records them)."""
+    from tritex.threads import SHORT_SPIN, THREAD_VARS, WAIT_VARS
 
     tmp, paths, transforms = prepared
     settings = {"train": {"steps": 2, "views_per_step": 2, "view_size": 32, "view_bank": 4, "checkpoint_every": 2},
                 "model": MODEL_SECTION, "triplane": {"resolution": 16, "pe_frequencies": 2}, "features": {"dims": 8}}
-    env = {k: v for k, v in tool_env().items() if k not in PASSIVE_WAIT and k not in THREAD_VARS}
+    env = {k: v for k, v in tool_env().items() if k not in WAIT_VARS and k not in THREAD_VARS}
     out = tmp / "threads.pt"
     proc = subprocess.run([sys.executable, "-m", "tritex", "train", str(tmp / "n.glb"), str(out), "--features", str(paths[0]),
                            "--settings", json.dumps(settings), "--threads", "1"], env=env, capture_output=True, text=True,
@@ -185,4 +185,27 @@ def test_train_command_applies_the_thread_settings(prepared):
     recorded = load_checkpoint(out)["threads"]
     assert recorded["torch_threads"] == 1 and recorded["interop_threads"] == 1
     assert all(recorded[var] == "1" for var in THREAD_VARS)
-    assert all(recorded[key] == value for key, value in PASSIVE_WAIT.items())
+    assert all(recorded[key] == value for key, value in SHORT_SPIN.items()) and recorded["OMP_WAIT_POLICY"] == ""
+    assert load_checkpoint(out)["thread_choices"] == []  # one thread: nothing to choose
+
+
+def test_thread_tuner_keeps_the_faster_count(monkeypatch):
+    """Probes N and 1 threads every `every` steps and keeps the faster; records each change."""
+    from tritex.threads import ThreadTuner
+
+    count = {"n": 2}
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: count.update(n=n))
+    monkeypatch.setattr(torch, "get_num_threads", lambda: count["n"])
+    step_seconds = {2: 0.5, 1: 0.2}  # a loaded machine: one thread is faster
+    tuner = ThreadTuner(2, every=20, probe=3)
+    used = []
+    for ran in range(40):
+        tuner.before(ran, ran)
+        used.append(count["n"])
+        tuner.after(ran, step_seconds[count["n"]])
+        if ran == 15:
+            step_seconds = {2: 0.1, 1: 0.2}  # the other process ended
+    assert used[:6] == [2, 2, 2, 1, 1, 1] and used[6:20] == [1] * 14
+    assert used[20:26] == [2, 2, 2, 1, 1, 1] and used[26:] == [2] * 14
+    assert tuner.choices[0] == (3, 1) and tuner.choices[-1] == (26, 2)
+    assert ThreadTuner(1).options == [] and ThreadTuner(None).options == []

@@ -209,7 +209,8 @@ def _train(p):
         if not cfg.use_mse and cfg.appearance_weight == 0 and resolved["model"]["head"] == "colour":
             raise ValueError("nothing to train: both MSE and L_app are off")
         apply_torch(a.threads)
-        train(a.source, a.features, a.transforms, a.out, cfg, resolved["model"], a.normalization, a.preset)
+        train(a.source, a.features, a.transforms, a.out, cfg, resolved["model"], a.normalization, a.preset,
+              threads=a.threads)
         print(f"model -> {a.out}")
 
     return run

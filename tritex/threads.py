@@ -2,12 +2,16 @@
 
 A job is given `threads` cores (the Snakemake rule's `threads`, which reaches the command line as
 `--threads`). Torch's CPU kernels run on an OpenMP pool (libgomp in the pip wheels) whose threads,
-by default, spin for a while at every barrier waiting for the next kernel. On idle cores that saves
-a wake-up; when another process holds one of the cores, a spinning thread takes the core from the
-thread that has work, and a training step of many small kernels ran 5-50x slower. Passive waiting
-(`OMP_WAIT_POLICY=PASSIVE`, `GOMP_SPINCOUNT=0` for libgomp, `KMP_BLOCKTIME=0` for Intel's runtime)
-makes an idle pool thread sleep at once. OpenMP reads these when the runtime loads, i.e. when torch
-is imported, so `configure` must run before `import torch`; the CLI calls it first thing.
+by default, spin for a while (300,000 spins) at every barrier waiting for the next kernel. On idle
+cores that saves a wake-up; when another process holds one of the cores, a spinning thread takes
+the core from the thread that has work, and a training step of many small kernels ran 3-50x
+slower. Passive waiting (`OMP_WAIT_POLICY=PASSIVE`) keeps 2 threads steady under load but costs
+1.5-2x on idle cores; one thread is steady and, on a loaded machine, as fast as two. So the CLI sets
+a short spin (`SHORT_SPIN`: GOMP_SPINCOUNT=10,000, KMP_BLOCKTIME=1 ms for Intel's runtime), and
+training runs a `ThreadTuner` that keeps whichever of N and 1 threads is faster at the moment
+(bench_train_load.py compares the settings). OpenMP reads these variables when its runtime loads,
+i.e. when torch is imported, so `configure` must run before `import torch`; the CLI calls it first
+thing.
 
 A value the user set in the environment is kept (`setdefault`), except the thread counts, which
 follow `--threads` when it is given.
@@ -20,28 +24,32 @@ import sys
 
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 PASSIVE_WAIT = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0", "KMP_BLOCKTIME": "0"}
-RECORDED = THREAD_VARS + tuple(PASSIVE_WAIT)
+# What the CLI sets: a short spin (libgomp's default is 300,000 spins; 10,000 keeps most of the speed
+# of spinning on idle cores, and a waiting thread then sleeps); `ThreadTuner` handles a loaded machine.
+SHORT_SPIN = {"GOMP_SPINCOUNT": "10000", "KMP_BLOCKTIME": "1"}
+WAIT_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME")
+RECORDED = THREAD_VARS + WAIT_VARS
 
 
-def environment(threads: int | None = None, base: dict | None = None, passive: bool = True) -> dict:
-    """`base` (default os.environ) with the thread counts set to `threads` and the passive wait policy."""
+def environment(threads: int | None = None, base: dict | None = None, wait: dict | None = None) -> dict:
+    """`base` (default os.environ) with the thread counts set to `threads` and the wait policy `wait`
+    (default SHORT_SPIN; {} leaves OpenMP's own) where `base` sets none."""
     env = dict(os.environ if base is None else base)
     if threads:
         for var in THREAD_VARS:
             env[var] = str(int(threads))
-    if passive:
-        for key, value in PASSIVE_WAIT.items():
-            env.setdefault(key, value)
+    if not any(var in env for var in WAIT_VARS):
+        env.update(SHORT_SPIN if wait is None else wait)
     return env
 
 
-def configure(threads: int | None = None, passive: bool = True) -> None:
+def configure(threads: int | None = None, wait: dict | None = None) -> None:
     """Set this process's thread environment; call before torch (or numpy's BLAS) is imported.
 
     If torch is already loaded its OpenMP runtime has read the old environment: the counts are
     still applied through torch (`apply_torch`), the wait policy is not.
     """
-    os.environ.update(environment(threads, passive=passive))
+    os.environ.update(environment(threads, wait=wait))
     if "torch" in sys.modules:
         apply_torch(threads)
 
@@ -66,3 +74,54 @@ def settings() -> dict:
 
     return {"torch_threads": int(torch.get_num_threads()), "interop_threads": int(torch.get_num_interop_threads()),
             **{var: os.environ.get(var, "") for var in RECORDED}}
+
+
+class ThreadTuner:
+    """Picks the faster of `threads` and 1 intra-op threads while training, again and again.
+
+    With a spinning OpenMP wait, 2 threads on 2 idle cores are the fastest; when another process
+    takes a core they thrash (3-4x slower, and worse with spin-forever policies), while one thread
+    runs at its own speed. Passive waiting keeps 2 threads steady but costs 1.5-2x on idle cores.
+    So every `every` steps the trainer runs `probe` steps at each count, and keeps the faster one
+    until the next probe: idle machines get both cores, loaded ones one. The probe steps are
+    ordinary training steps (only the thread count differs), so nothing is wasted but the slower
+    probe. `choices` records (step, threads) each time the count changes.
+    """
+
+    def __init__(self, threads: int, every: int = 100, probe: int = 4):
+        self.options = [int(threads), 1] if threads and int(threads) > 1 else []
+        self.every, self.probe = int(every), int(probe)
+        self.times: dict[int, list[float]] = {}
+        self.current = int(threads or 1)
+        self.choices: list[tuple[int, int]] = []
+
+    def _set(self, threads: int, step: int) -> None:
+        import torch
+
+        if threads != torch.get_num_threads():
+            torch.set_num_threads(threads)
+            self.choices.append((int(step), int(threads)))
+
+    def before(self, ran: int, step: int) -> None:
+        """Call before a training step; `ran` counts the steps of this run, `step` is the global one."""
+        if not self.options:
+            return
+        phase = ran % self.every
+        if phase < self.probe * len(self.options):
+            self._set(self.options[phase // self.probe], step)
+        elif phase == self.probe * len(self.options) and self.times:
+            # the first step after a switch wakes the pool: judge each count by its later steps
+            def typical(times):
+                later = sorted(times[1:] or times)
+                return later[len(later) // 2]
+
+            self.current = min(self.times, key=lambda t: typical(self.times[t]))
+            self.times = {}
+            self._set(self.current, step)
+
+    def after(self, ran: int, seconds: float) -> None:
+        """Call after the step with its wall time."""
+        if self.options and ran % self.every < self.probe * len(self.options):
+            import torch
+
+            self.times.setdefault(torch.get_num_threads(), []).append(seconds)

@@ -461,22 +461,25 @@ def train(
     preset: str = "cpu",
     log=sys.stderr,
     stop_after: int | None = None,
+    threads: int | None = None,
 ) -> dict:
     """Train (or resume) one source's model and write the checkpoint plus its pictures.
 
     `stop_after` ends the run early after that many steps in this call, leaving a resumable
-    checkpoint (used by tests of resumption).
+    checkpoint (used by tests of resumption). `threads` (the job's cores, from the CLI) lets a
+    `ThreadTuner` switch between that many and 1 threads, whichever runs faster at the time; without
+    it the thread count stays as it is (and a run is bitwise reproducible).
     """
     from tqdm import tqdm
 
     out_path = Path(out_path)
     partial = out_path.with_suffix(".partial.pt")
-    from .threads import settings as thread_settings
+    from .threads import ThreadTuner, settings as thread_settings
 
     torch.manual_seed(cfg.seed)
     device = pick_device(cfg.device)
-    threads = thread_settings()
-    print("threads: " + " ".join(f"{k}={v}" for k, v in threads.items()), file=log)
+    thread_info = thread_settings()
+    print("threads: " + " ".join(f"{k}={v}" for k, v in thread_info.items()), file=log)
     setup: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -528,7 +531,8 @@ def train(
             "features": feature_attrs,
             "normalization": None if normalization_json is None else read_transform(normalization_json).tolist(),
             "nn": nn,
-            "threads": threads,
+            "threads": thread_info,
+            "thread_choices": [list(c) for c in tuner.choices],
             "setup_seconds": dict(setup),
             **trainer.state(),
         }
@@ -537,8 +541,12 @@ def train(
     t0 = time.time()
     bar = tqdm(total=cfg.steps, initial=start, file=log, mininterval=5.0, desc="train", dynamic_ncols=False, ncols=100)
     ran = 0
+    tuner = ThreadTuner(threads if device.type == "cpu" else None)
     while trainer.step_index < cfg.steps:
+        tuner.before(ran, trainer.step_index)
+        started = time.perf_counter()
         r = trainer.step()
+        tuner.after(ran, time.perf_counter() - started)
         ran += 1
         bar.update(1)
         bar.set_postfix(loss=f"{r.loss:.4f}", mse=f"{r.mse:.4f}", refresh=False)
@@ -551,6 +559,8 @@ def train(
     bar.close()
     setup["steps"] = time.time() - t0
     print(f"trained {trainer.step_index - start} steps in {setup['steps']:.1f} s", file=log)
+    if tuner.choices:
+        print("thread count changes (step, threads): " + " ".join(f"{a}:{b}" for a, b in tuner.choices), file=log)
     clock = time.perf_counter()
     write_training_pictures(out_path, trainer)
     lap("pictures")
