@@ -181,7 +181,8 @@ def run_command(code: Path, files: dict, features, transforms, out: Path, steps:
     env = {k: v for k, v in common.thread_env(threads).items() if k not in WAIT_VARS} | {"PYTHONPATH": str(code)}
     out.with_suffix(".partial.pt").unlink(missing_ok=True)
     start = time.perf_counter()
-    proc = subprocess.run(["/usr/bin/time", "-f", "MAXRSS %M", *argv], env=env, capture_output=True, text=True)
+    # cwd=code: `python -m` puts the working directory first on sys.path, so it must be that revision's
+    proc = subprocess.run(["/usr/bin/time", "-f", "MAXRSS %M", *argv], env=env, capture_output=True, text=True, cwd=str(code))
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         raise RuntimeError(f"tritex train failed ({code}):\n{proc.stderr[-3000:]}")
