@@ -24,12 +24,10 @@ def command(name: str, help: str):
 
 
 def _set_threads(threads: int | None) -> None:
-    """Cap BLAS/OpenMP (and torch, which reads these at import) to the job's threads."""
-    if threads:
-        import os
+    """The job's threads for BLAS/OpenMP and torch, and OpenMP's passive wait, before torch is imported."""
+    from .threads import configure
 
-        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-            os.environ[var] = str(threads)
+    configure(threads)
 
 
 @command("normalize", "load any mesh, flatten its scene, clean it, centre it and scale its longest side to 1")
@@ -204,6 +202,7 @@ def _train(p):
 
     def run(a):
         from .config import resolve
+        from .threads import apply_torch
         from .train import TrainConfig, train
 
         overrides = _settings(a.settings)
@@ -218,9 +217,11 @@ def _train(p):
             cfg.appearance_loss = "none"
         if a.no_augment:
             cfg.augment = False
-        if not cfg.use_mse and cfg.appearance_weight == 0:
+        if not cfg.use_mse and cfg.appearance_weight == 0 and resolved["model"]["head"] == "colour":
             raise ValueError("nothing to train: both MSE and L_app are off")
-        train(a.source, a.features, a.transforms, a.out, cfg, resolved["model"], a.normalization, a.preset)
+        apply_torch(a.threads)
+        train(a.source, a.features, a.transforms, a.out, cfg, resolved["model"], a.normalization, a.preset,
+              threads=a.threads)
         print(f"model -> {a.out}")
 
     return run
@@ -568,13 +569,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .config import ConfigError
-    from .errors import CheckpointError, MeshError, WriteError
+    args = build_parser().parse_args(argv)
+    _set_threads(args.threads)  # before numpy (tritex.io) and torch load their thread pools
 
     import warnings
 
-    args = build_parser().parse_args(argv)
-    _set_threads(args.threads)
+    from .errors import CheckpointError, ConfigError, MeshError, WriteError
+
     try:
         with warnings.catch_warnings():
             warnings.showwarning = lambda message, *rest, **kw: print(

@@ -26,6 +26,12 @@ def surface_samples(vertices, faces, features, count: int, seed: int = 0):
     return np.concatenate([vertices, points]), np.concatenate([features, sampled]).astype(np.float32)
 
 
+def source_colours(source_mesh, points: np.ndarray) -> np.ndarray:
+    """The source's own colours at the surface points closest to `points` (its normalized frame)."""
+    face, bary = locate(source_mesh.vertices, source_mesh.faces, np.asarray(points, np.float64))
+    return albedo(source_mesh, face, bary).astype(np.float32)
+
+
 NN_SAMPLES = 30000
 
 
@@ -34,10 +40,9 @@ def reference_colours(source_mesh, vertices, faces, features, count: int = NN_SA
     the reference of the nearest-neighbour-in-feature baseline."""
     points, feats = surface_samples(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
                                     np.asarray(features, np.float32), count, seed)
-    face, bary = locate(source_mesh.vertices, source_mesh.faces, points)
     return {
         "features": feats.astype(np.float32),
-        "colors": albedo(source_mesh, face, bary).astype(np.float32),
+        "colors": source_colours(source_mesh, points),
         "points": points.astype(np.float32),
         "samples": count,
         "seed": seed,

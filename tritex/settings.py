@@ -57,6 +57,7 @@ class Model:
     unet_channels: tuple[int, int] = (32, 64)
     groups: int = 8
     mlp_hidden: int = 64
+    head: str = "colour"  # "colour": regress RGB (the paper); "source_point": predict the source point, copy its texel
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,7 @@ class Train:
     aug_translation: float = 0.1
     checkpoint_every: int = 250
     device: str = "auto"
+    precision: str = "auto"  # of the triplane network's convs: fp32, bf16, or auto (bf16 where the CPU has it natively)
 
 
 @dataclass(frozen=True)
