@@ -179,7 +179,7 @@ def main(argv=None):
         common.table(thread_rows),
         "## Machine\n\n" + common.machine_markdown(),
     ]
-    common.write_report(out, "train_load", "\n".join(md), {"": rows})
+    common.write_report(out, "train_load", "\n".join(md), {"": rows}, quick=a.quick)
 
 
 def argparse_hidden():

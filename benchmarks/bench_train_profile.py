@@ -252,7 +252,7 @@ def main(argv=None):
         ]
         csv["command"] = cmd_rows
     md.append("## Machine\n\n" + common.machine_markdown())
-    common.write_report(out, "train_profile", "\n".join(md), csv)
+    common.write_report(out, "train_profile", "\n".join(md), csv, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -571,6 +571,8 @@ RESULT_TABLES = {
     "dag": ["dag"],
     "hostile": ["files"],
     "demo": ["demo", "train"],
+    "train_profile": ["stages", "command"],
+    "train_load": ["load", "threads"],
 }
 
 

@@ -63,10 +63,13 @@ BENCHMARKS = {
                         ["--meshes", "fish3", "--steps", "5"], ["--meshes", "fish3", "--steps", "600"], False, False),
     "train_step": ("bench_train_step.py", "One training step at the paper preset's sizes",
                    ["--steps", "1"], ["--preset", "paper", "--device", "cpu", "--steps", "2"], False, False),
+    "train_profile": ("bench_train_profile.py", "Training step per stage, and the whole train command against the code before issue 16",
+                      ["--quick"], ["--command", "--rev", "024f09e"], False, False),
+    "train_load": ("bench_train_load.py", "Training step with and without a competing process", ["--quick"], [], False, False),
     "demo": ("bench_demo.py", "The demo from a fresh work folder (snakemake --cores 2)", ["--quick"], [], False, False),
 }
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
-OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "fmap_speed", "demo")
+OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "fmap_speed", "demo", "train_profile", "train_load")
 WRITE_OWN_RESULTS = OWN + ("quality",)  # the others' results files run_all writes from the markdown they print
 
 

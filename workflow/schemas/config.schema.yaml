@@ -107,7 +107,7 @@ properties:
         maxItems: 2
       groups: {type: integer, minimum: 1}
       mlp_hidden: {type: integer, minimum: 1}
-      head: {enum: [colour, source_point]}  # colour: regress RGB (the paper); source_point: predict the source point, copy its texel
+      head: {type: string, enum: [colour, source_point]}  # colour: regress RGB (the paper); source_point: predict the source point, copy its texel
   train:
     type: object
     additionalProperties: false
@@ -128,7 +128,7 @@ properties:
       aug_translation: {type: number, minimum: 0}
       checkpoint_every: {type: integer, minimum: 1}
       device: {type: string}
-      precision: {enum: [auto, fp32, bf16]}  # of the triplane network's convs; auto: bf16 on CPUs with native bf16
+      precision: {type: string, enum: [auto, fp32, bf16]}  # of the triplane network's convs; auto: bf16 on CPUs with native bf16
   bake:
     type: object
     additionalProperties: false
