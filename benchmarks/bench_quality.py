@@ -73,8 +73,9 @@ def bench_source(name: str, out: Path, steps: int | None, head: str = "colour") 
     rows = make_benchmark({"meshes": {name: str(src)}, "deformations": DEFORMATIONS, "seed": 0}, work / "gt")
     targets = {name: str(src)} | {f"{name}_{r['deformation']}": str(work / "gt" / r["bare"]) for r in rows}
     gt = {f"{name}_{r['deformation']}": str(work / "gt" / r["gt"]) for r in rows}
+    # `net` is the network: the cpu preset's own default method is fmap (scored by bench_correspondence.py)
     config = {"preset": "cpu", "categories": {name: {"sources": {name: str(src)}, "targets": targets}},
-              "evaluation": {"ground_truth": gt}}
+              "transfer": {"method": "network"}, "evaluation": {"ground_truth": gt}}
     if steps:
         config["train"] = {"steps": steps}
     if head != "colour":

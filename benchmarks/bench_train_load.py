@@ -82,7 +82,7 @@ def worker(spec: dict) -> None:
     import torch
 
     from tritex.config import resolve
-    from tritex.io import load_mesh
+    from tritex.mesh_io import load_mesh
     from tritex.model import TriTexNet
     from tritex.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
 

@@ -136,7 +136,7 @@ def test_ablation_switches_change_the_loss(prepared):
 
 def self_transfer_psnr(model_path, mesh_path, features_path, source=None) -> float:
     """PSNR of a model's field on its own source, at the hit pixels of views it was not trained on."""
-    from tritex.io import load_mesh
+    from tritex.mesh_io import load_mesh
     from tritex.train import build_view_bank
     from tritex.transfer import network_field
 

@@ -570,7 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    _set_threads(args.threads)  # before numpy (tritex.io) and torch load their thread pools
+    _set_threads(args.threads)  # before numpy and torch load their thread pools
 
     import warnings
 

@@ -33,7 +33,7 @@ from .meshdata import Mesh
 from .model import ModelConfig, TriTexNet
 from .checkpoint import load_checkpoint
 from .device import pick_device
-from .nn_reference import NN_SAMPLES, reference_colours, surface_samples
+from .nn_reference import NN_SAMPLES, reference_colours, source_colours, surface_samples
 from .settings import CPU, DEFAULT_PRESET
 from .triplane import project
 
@@ -118,8 +118,6 @@ def source_point_colours(model: LoadedModel, source: "SourceAsset | None"):
     """Colours of source points: the full-resolution source's texel at the closest surface point,
     or without the source's files the colour of the nearest sample of the checkpoint's reference."""
     if source is not None:
-        from .train import source_colours
-
         return lambda points: source_colours(source.mesh, points)
     from scipy.spatial import cKDTree
 
