@@ -112,6 +112,8 @@ def main(argv=None):
     p.add_argument("--steps", type=int, help="training steps of every variant (default: the cpu preset's 1500; quick 20)")
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), metavar="VARIANT",
                    help=f"only these rows (default all: {', '.join(VARIANTS)})")
+    p.add_argument("--results-name", default="ablation",
+                   help="name of the results file and report (a reduced run of some rows, e.g. ablation_heads, keeps the full table's)")
     common.add_evaluation_arguments(p)
     a = p.parse_args(argv)
     variants = {k: v for k, v in VARIANTS.items() if not a.variants or k in a.variants}
@@ -190,7 +192,7 @@ def main(argv=None):
     values = {"train": {"min_s": min(r["train_s"] for r in fresh), "max_s": max(r["train_s"] for r in fresh),
                         "min_rss_gb": min(r["peak_rss_mb"] for r in fresh) / 1024,
                         "max_rss_gb": max(r["peak_rss_mb"] for r in fresh) / 1024}} if fresh else {}
-    common.write_report(out, "ablation", "\n".join(md), {"": summary, "pairs": rows, "train": train_rows}, values=values, quick=a.quick)
+    common.write_report(out, a.results_name, "\n".join(md), {"": summary, "pairs": rows, "train": train_rows}, values=values, quick=a.quick)
 
 
 if __name__ == "__main__":

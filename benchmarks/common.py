@@ -567,6 +567,7 @@ RESULT_TABLES = {
     "baselines": ["summary", "categories"],
     "scaling": ["sizes", "assets"],
     "ablation": ["summary", "categories", "paper", "train"],
+    "ablation_heads": ["summary", "categories", "paper", "train"],
     "appearance_loss": ["losses"],
     "dag": ["dag"],
     "hostile": ["files"],

@@ -47,6 +47,11 @@ BENCHMARKS = {
     "scene": ("bench_scene.py", "A 50-asset scene", ["--quick"], [], False, False),
     "baselines": ("bench_baselines.py", "Quality: network against baselines", ["--quick"], [], True, True),
     "ablation": ("bench_ablation.py", "Ablation", ["--quick"], [], True, True),
+    "ablation_heads": ("bench_ablation.py", "Heads: colour against source point, nn and fmap (reduced: two sources, 300 steps)",
+                       ["--quick", "--variants", "full", "source-point head", "w/o network (nn)", "fmap (no network)",
+                        "--results-name", "ablation_heads"],
+                       ["--sources", "fish3", "spot", "--steps", "300", "--variants", "full", "source-point head",
+                        "w/o network (nn)", "fmap (no network)", "--results-name", "ablation_heads"], False, True),
     "projection": ("bench_projection.py", "Triplane projection and model step", ["--repeats", "2"], [], False, False),
     "features": ("bench_features.py", "Feature extraction against vertex count",
                  ["--sizes", "5000", "--backends", "geometric", "multiview"], [], False, False),
@@ -69,7 +74,7 @@ BENCHMARKS = {
     "demo": ("bench_demo.py", "The demo from a fresh work folder (snakemake --cores 2)", ["--quick"], [], False, False),
 }
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
-OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "fmap_speed", "demo", "train_profile", "train_load")
+OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "fmap_speed", "demo", "train_profile", "train_load", "ablation_heads")
 WRITE_OWN_RESULTS = OWN + ("quality",)  # the others' results files run_all writes from the markdown they print
 
 
