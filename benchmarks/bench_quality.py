@@ -150,10 +150,11 @@ def main(argv=None):
     text = table + "\n".join(summary) + "\n"
     (out / "quality.md").write_text(text)
     print(text)
-    write_results(rows)
+    # only the full cpu-preset run (colour head, the preset's steps) replaces the committed results file
+    write_results(rows, reduced=args.steps is not None or args.head != "colour", out=out)
 
 
-def write_results(rows: list[dict]) -> None:
+def write_results(rows: list[dict], reduced: bool = False, out: Path | None = None) -> None:
     """benchmarks/results/quality.json: the README's table (one row per target, the goal each misses) and
     each source's training time and peak memory."""
     sys.path.insert(0, str(REPO / "benchmarks"))
@@ -173,7 +174,7 @@ def write_results(rows: list[dict]) -> None:
               "net without snap: PSNR / sharp / hist": f"{r['psnr_raw']:.2f} / {r['sharp_raw']:.2f} / {r['hist_raw']:.3f}",
               "goal met": goal(r)} for r in rows]
     train = {r["source"]: {"s": r["train_s"], "rss_gb": r["train_rss_mb"] / 1024} for r in rows}
-    common.write_results("quality", markdown_table(table, list(table[0])), {"train": train})
+    common.write_results("quality", markdown_table(table, list(table[0])), {"train": train}, quick=reduced, out_dir=out)
 
 
 if __name__ == "__main__":

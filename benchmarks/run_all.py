@@ -58,7 +58,7 @@ BENCHMARKS = {
     "bake": ("bench_bake.py", "Bake time per stage", [], [], False, False),
     "feature_choice": ("bench_feature_choice.py", "Which feature backends carry across shapes", ["--meshes", "fish3"], [], False, False),
     "quality": ("bench_quality.py", "Quality of the cpu preset (self-reconstruction, deformed targets)",
-                ["--meshes", "fish3", "--steps", "20"], [], True, False),
+                ["--meshes", "fish3", "--steps", "20"], ["--meshes", "fish3", "spot", "cow", "blub"], True, False),
     "dag": ("bench_dag.py", "Workflow DAG build time for thousands of targets", ["--sizes", "1000"], [], False, False),
     "hostile": ("bench_hostile.py", "Hostile files refused from their headers", [], [], False, False),
     "correspondence": ("bench_correspondence.py", "Correspondence (fmap) against nn and nearest point", ["--quick"], [], False, False),
