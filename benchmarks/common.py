@@ -609,6 +609,7 @@ def write_results(name: str, markdown: str = "", values: dict | None = None, qui
         tables[key] = {"columns": list(rows[0]) if rows else [], "rows": [[str(r.get(c, "")) for c in rows[0]] for r in rows]}
     machine = machine_description()
     command = command or " ".join(["benchmarks/" + Path(sys.argv[0]).name, *sys.argv[1:]])
+    command = command.replace(str(REPO) + "/", "")  # the checkout's own paths, relative
     doc = {
         "benchmark": name,
         "source": f"measured by {command}",
