@@ -327,7 +327,7 @@ def build_model(model_section: dict, cfg: TrainConfig) -> ModelConfig:
         groups=int(model_section["groups"]),
         mlp_hidden=int(model_section["mlp_hidden"]),
         pe_frequencies=cfg.pe_frequencies,
-        head=str(model_section["head"]),
+        head=str(model_section.get("head", CPU.model.head)),  # model sections written before the head key
     )
 
 
