@@ -35,7 +35,8 @@ def test_every_results_file_and_quoted_script_is_run_by_run_all():
     assert quoted <= scripts, f"README quotes benchmarks run_all.py does not run: {sorted(quoted - scripts)}"
     for path in (REPO / "benchmarks" / "results").glob("*.json"):
         doc = json.loads(path.read_text())
-        assert f'"{path.stem}": ("bench_{path.stem}.py"' in run_all, f"{path.name}: not a run_all benchmark"
+        # a results file is a run_all entry (a reduced run of a script may have a name of its own)
+        assert re.search(rf'"{path.stem}": \("bench_\w+\.py"', run_all), f"{path.name}: not a run_all benchmark"
         assert {"source", "meta", "tables", "values"} <= set(doc) and {"date", "machine", "command"} <= set(doc["meta"])
 
 
