@@ -52,20 +52,20 @@ VENV_BIN = Path(sys.executable).parent
 
 def thread_env(threads: int | None = None, base: dict | None = None) -> dict:
     """Environment for child processes: the venv's tools first on PATH, offscreen GL, thread caps."""
-    env = dict(os.environ if base is None else base)
+    from tritex.threads import environment
+
+    env = environment(threads, base, wait={})
     env["PATH"] = str(VENV_BIN) + os.pathsep + env.get("PATH", "")
     env.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    if threads:
-        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-            env[var] = str(threads)
     return env
 
 
 def set_threads(threads: int) -> None:
     """Cap this process's BLAS/OpenMP and torch threads (call before heavy imports where possible)."""
+    from tritex.threads import environment
+
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[var] = str(threads)
+    os.environ.update(environment(threads, wait={}))
     import torch
 
     torch.set_num_threads(threads)
