@@ -41,9 +41,12 @@ DECLARED = {
     "normalize": (1, 2000, 10), "simplify": (1, 2000, 10), "augment": (1, 1000, 5), "features": (1, 3000, 60),
     "features_augmented": (1, 3000, 60), "train": (2, 6000, 30), "transfer": (1, 4000, 30),
 }
-# The fault run trains long enough to be running when Slurm next checks time limits (every 30 s)
-# after its first partial checkpoint.
-FAULT_TRAIN = {"steps": 200, "checkpoint_every": 5}
+# The fault run must still be training when Slurm next checks time limits (every 30 s, then up to
+# KillWait before the kill) after its first partial checkpoint. Its step count is sized from this
+# machine's measured step rate, never fixed: a fixed 200 steps finished in 7 s on a fast idle
+# machine, before Slurm looked, and the retry had nothing to resume.
+FAULT_TRAIN_SECONDS = 120
+CHECKPOINT_EVERY = 5
 
 
 def free_port_base(count=4) -> int:
@@ -198,6 +201,23 @@ def inject_faults(env, partial: Path, done: threading.Event, log: list):
         time.sleep(0.5)
 
 
+def fault_training(project: Path, scratch: Path) -> dict:
+    """The fault run's train section: as many steps as this machine runs in FAULT_TRAIN_SECONDS,
+    measured by training a copy of `project` locally for 60 steps."""
+    probe = scratch / "project"
+    shutil.copytree(project, probe, ignore=shutil.ignore_patterns(".snakemake", "models", "transfer"))
+    config = yaml.safe_load((probe / "config.yaml").read_text())
+    config["train"].update(steps=60, checkpoint_every=CHECKPOINT_EVERY)
+    (probe / "config.yaml").write_text(yaml.safe_dump(config))
+    run_snakemake(probe, MODEL, "--cores", "2", "--configfile", str(probe / "config.yaml"), timeout=600)
+    log = (probe / "results/logs/train/fish/clownfish.log").read_text()
+    steps, seconds = re.search(r"trained (\d+) steps in ([\d.]+) s", log).groups()
+    rate = int(steps) / max(float(seconds), 1e-3)
+    total = max(200, int(rate * FAULT_TRAIN_SECONDS) // CHECKPOINT_EVERY * CHECKPOINT_EVERY)
+    print(f"\nfault run: {rate:.1f} steps/s measured, training {total} steps")
+    return {"steps": total, "checkpoint_every": CHECKPOINT_EVERY}
+
+
 @pytest.fixture(scope="module")
 def fault_run(runs, cluster, tmp_path_factory):
     """The clean Slurm run's project without its model and transfer, trained longer, run again with faults."""
@@ -205,7 +225,7 @@ def fault_run(runs, cluster, tmp_path_factory):
     work = tmp_path_factory.mktemp("faults") / "project"
     shutil.copytree(clean, work, ignore=shutil.ignore_patterns(".snakemake", "models", "transfer"))
     config = yaml.safe_load((work / "config.yaml").read_text())
-    config["train"].update(FAULT_TRAIN)
+    config["train"].update(fault_training(work, tmp_path_factory.mktemp("rate")))
     (work / "config.yaml").write_text(yaml.safe_dump(config))
     done, injected = threading.Event(), []
     partial = work / "results/models/fish/clownfish.partial.pt"
@@ -227,11 +247,12 @@ def test_training_killed_at_its_time_limit_resumes_from_its_checkpoint(fault_run
     assert [j["JobIDRaw"] for j in train][0] == injected["time limit"]
     assert [(j["State"], j["ReqMem"]) for j in train] == [("TIMEOUT", "6000M"), ("COMPLETED", "12000M")]
     log = (work / "results/logs/train/fish/clownfish.log").read_text()
+    steps = yaml.safe_load((work / "config.yaml").read_text())["train"]["steps"]
     resumed = int(re.search(r"resuming from \S+clownfish\.partial\.pt at step (\d+)", log)[1])
-    assert 0 < resumed < FAULT_TRAIN["steps"] and resumed % FAULT_TRAIN["checkpoint_every"] == 0
-    assert f"trained {FAULT_TRAIN['steps'] - resumed} steps" in log
+    assert 0 < resumed < steps and resumed % CHECKPOINT_EVERY == 0
+    assert f"trained {steps - resumed} steps" in log
     ckpt = checkpoint(work / MODEL)
-    assert [h[0] for h in ckpt["history"]] == list(range(1, FAULT_TRAIN["steps"] + 1))
+    assert [h[0] for h in ckpt["history"]] == list(range(1, steps + 1))
     assert not (work / "results/models/fish/clownfish.partial.pt").exists()
 
 
