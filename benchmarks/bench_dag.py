@@ -67,9 +67,9 @@ def measure(cmd: list[str]) -> tuple[float, float, int]:
 
 
 PLANS = (  # (label, extra snakemake arguments)
-    ("full", ()),
-    ("--batch all=1/10", ("--batch", "all=1/10")),
-    ("--batch evaluate=1/10 metrics.csv", ("--batch", "evaluate=1/10", "results/eval/metrics.csv")),
+    ("dry run, everything (`snakemake -n`)", ()),
+    ("dry run, `--batch all=1/10`", ("--batch", "all=1/10")),
+    ("dry run, `--batch evaluate=1/10 results/eval/metrics.csv`", ("--batch", "evaluate=1/10", "results/eval/metrics.csv")),
 )
 PHASES = (  # (label, file suffix, function name) of the snakemake steps a dry run spends its time in
     ("parse Snakefile + rules (incl. common.smk top level)", "snakemake/workflow.py", "include"),
@@ -141,11 +141,11 @@ def main() -> None:
                 for label, extra in PLANS:
                     wall, rss, jobs = measure(snakemake_cmd(work, *extra))
                     rows.append((n, label, jobs, wall, rss))
-                    full_jobs = jobs if label == "full" else full_jobs
+                    full_jobs = jobs if not extra else full_jobs
                     print(f"  {n} targets, {label}: {jobs} jobs, {wall:.1f} s, {rss:.0f} MB", file=sys.stderr, flush=True)
                 for label, extra in (("", ()), (", --scheduler greedy", ("--scheduler", "greedy"))):
                     wall, rss = first_submission(work, *extra)
-                    rows.append((n, f"cluster run until its first submission{label}", full_jobs, wall, rss))
+                    rows.append((n, f"cluster run: start until the first job is submitted{label}", full_jobs, wall, rss))
                     print(f"  {n} targets, first submission{label} after {wall:.1f} s, {rss:.0f} MB", file=sys.stderr, flush=True)
             if n == args.profile:
                 print(profile(work), file=sys.stderr, flush=True)
@@ -154,7 +154,7 @@ def main() -> None:
     print("| targets | plan | jobs | wall (s) | peak RSS (MB) | ms per job |")
     print("|---:|---|---:|---:|---:|---:|")
     for n, label, jobs, wall, rss in rows:
-        print(f"| {n} | {label} | {jobs} | {wall:.1f} | {rss:.0f} | {1000 * wall / max(jobs, 1):.2f} |")
+        print(f"| {n:,} | {label} | {jobs:,} | {wall:.1f} | {rss:,.0f} | {1000 * wall / max(jobs, 1):.2f} |")
 
 
 if __name__ == "__main__":

@@ -7,9 +7,12 @@ results against ground truth on the 10 evaluation views. The nearest-neighbour-i
 baseline (`--method nn`) is scored on the same targets from the same model file, and so is the
 network without the palette snap (`raw`: `--palette none`), to show what the snap changes.
 
-    .venv/bin/python benchmarks/bench_quality.py [--meshes fish3 spot ...] [--steps N] [--head source_point] [--out DIR]
+    .venv/bin/python benchmarks/bench_quality.py [--meshes fish3 spot ...] [--steps N] [--head source_point] [--fmap] [--out DIR]
 
-With --head source_point the workflow trains the source-point head; everything goes to DIR/source_point.
+With --head source_point the workflow trains the source-point head; everything goes to DIR/source_point,
+and a full-length run writes benchmarks/results/quality_source_point.json beside the colour head's
+quality.json (same targets, same seeds), so README can set the heads side by side. --fmap also scores
+the functional-map correspondence (no network; the cpu preset's default method) on the same targets.
 
 Prints a markdown table and writes it with a CSV to DIR (default results/bench/quality).
 """
@@ -65,7 +68,7 @@ def train_seconds(work: Path, name: str) -> tuple[float, float]:
     return float(row["s"]), float(row["max_rss"])
 
 
-def bench_source(name: str, out: Path, steps: int | None, head: str = "colour") -> list[dict]:
+def bench_source(name: str, out: Path, steps: int | None, head: str = "colour", fmap: bool = False) -> list[dict]:
     rel, kind = SOURCES[name]
     work = out / name
     work.mkdir(parents=True, exist_ok=True)
@@ -91,10 +94,11 @@ def bench_source(name: str, out: Path, steps: int | None, head: str = "colour") 
         prepared = [work / "results" / "normalized" / f"{t}.glb", work / "results" / "features" / f"{t}.h5",
                     work / "results" / "normalized" / f"{t}.json"]
         scored = {}
-        for label, method, palette in (("nn", "nn", "none"), ("raw", "network", "none")):
+        for label, method, palette in (("nn", "nn", "none"), ("raw", "network", "none"), ("fmap", "fmap", "none"))[:3 if fmap else 2]:
             glb = work / label / f"{t}.glb"
-            # the source-point head copies the full-resolution source's texels, as in the workflow
-            transfer_one(model, *prepared, glb, method, BakeSettings(), palette, source if method == "network" else None)
+            # the source-point head copies the full-resolution source's texels, as in the workflow; fmap needs no model
+            transfer_one(None if method == "fmap" else model, *prepared, glb, method, BakeSettings(), palette,
+                         source if method in ("network", "fmap") else None)
             scored[label] = evaluate_pair(work / "results" / "normalized" / f"{name}.glb", glb,
                                           work / "results" / "normalized" / f"{t}.json", gt.get(t, str(src)))
         nn, raw = scored["nn"], scored["raw"]
@@ -106,7 +110,8 @@ def bench_source(name: str, out: Path, steps: int | None, head: str = "colour") 
             "hist_net": net["hist_to_source"], "hist_nn": nn["hist_to_source"], "hist_raw": raw["hist_to_source"],
             "ssim_net": net["ssim"], "ssim_nn": nn["ssim"],
             "train_s": train_s, "train_rss_mb": train_rss, "workflow_s": wall,
-        })
+        } | ({"psnr_fmap": scored["fmap"]["psnr"], "sharp_fmap": scored["fmap"]["sharpness"],
+              "hist_fmap": scored["fmap"]["hist_to_source"]} if fmap else {}))
     return result
 
 
@@ -115,13 +120,14 @@ def main(argv=None):
     parser.add_argument("--meshes", nargs="+", default=["fish3", "cow", "spot", "blub", "fox"], choices=sorted(SOURCES))
     parser.add_argument("--steps", type=int, help="override train.steps (default: the cpu preset's)")
     parser.add_argument("--head", default="colour", choices=["colour", "source_point"], help="model.head (default colour)")
+    parser.add_argument("--fmap", action="store_true", help="also score fmap (the correspondence, no network) on the same targets")
     parser.add_argument("--out", default=str(REPO / "results" / "bench" / "quality"))
     args = parser.parse_args(argv)
     out = Path(args.out) if args.head == "colour" else Path(args.out) / args.head
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in args.meshes:
-        rows += bench_source(name, out, args.steps, args.head)
+        rows += bench_source(name, out, args.steps, args.head, args.fmap)
         print(markdown_table(rows[-len(DEFORMATIONS) - 1:], list(rows[0])), flush=True)
     cols = list(rows[0])
     with open(out / "quality.csv", "w", newline="") as fh:
@@ -139,6 +145,9 @@ def main(argv=None):
         f"without the palette snap: mean PSNR {mean('psnr_raw'):.2f} dB, sharpness {mean('sharp_raw'):.3f}, "
         f"histogram distance {mean('hist_raw'):.3f}",
     ]
+    if args.fmap:
+        summary.append(f"fmap: mean PSNR {mean('psnr_fmap'):.2f} dB, sharpness {mean('sharp_fmap'):.3f}, "
+                       f"histogram distance {mean('hist_fmap'):.3f}")
     for r in deformed:
         ok = r["psnr_net"] > r["psnr_nn"] and r["sharp_net"] >= 0.9 and r["hist_net"] <= r["hist_nn"]
         summary.append(f"deformed {r['source']} {r['target']}: beats NN without blur "
@@ -150,13 +159,14 @@ def main(argv=None):
     text = table + "\n".join(summary) + "\n"
     (out / "quality.md").write_text(text)
     print(text)
-    # only the full cpu-preset run (colour head, the preset's steps) replaces the committed results file
-    write_results(rows, reduced=args.steps is not None or args.head != "colour", out=out)
+    # only full cpu-preset runs (the preset's steps) replace the committed results files, one per head
+    write_results(rows, reduced=args.steps is not None, out=out, head=args.head)
 
 
-def write_results(rows: list[dict], reduced: bool = False, out: Path | None = None) -> None:
-    """benchmarks/results/quality.json: the README's table (one row per target, the goal each misses) and
-    each source's training time and peak memory."""
+def write_results(rows: list[dict], reduced: bool = False, out: Path | None = None, head: str = "colour") -> None:
+    """benchmarks/results/quality.json (quality_source_point.json for that head): the README's table (one
+    row per target, the goal each misses; fmap's columns when it was scored) and each source's training
+    time and peak memory."""
     sys.path.insert(0, str(REPO / "benchmarks"))
     import common
 
@@ -172,9 +182,12 @@ def write_results(rows: list[dict], reduced: bool = False, out: Path | None = No
               "PSNR net": f"{r['psnr_net']:.2f}", "PSNR NN": f"{r['psnr_nn']:.2f}", "sharp net": f"{r['sharp_net']:.2f}",
               "sharp NN": f"{r['sharp_nn']:.2f}", "hist net": f"{r['hist_net']:.3f}", "hist NN": f"{r['hist_nn']:.3f}",
               "net without snap: PSNR / sharp / hist": f"{r['psnr_raw']:.2f} / {r['sharp_raw']:.2f} / {r['hist_raw']:.3f}",
+              **({"PSNR fmap": f"{r['psnr_fmap']:.2f}", "sharp fmap": f"{r['sharp_fmap']:.2f}", "hist fmap": f"{r['hist_fmap']:.3f}"}
+                 if "psnr_fmap" in r else {}),
               "goal met": goal(r)} for r in rows]
     train = {r["source"]: {"s": r["train_s"], "rss_gb": r["train_rss_mb"] / 1024} for r in rows}
-    common.write_results("quality", markdown_table(table, list(table[0])), {"train": train}, quick=reduced, out_dir=out)
+    name = "quality" if head == "colour" else f"quality_{head}"
+    common.write_results(name, markdown_table(table, list(table[0])), {"train": train}, quick=reduced, out_dir=out)
 
 
 if __name__ == "__main__":

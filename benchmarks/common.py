@@ -558,6 +558,7 @@ RESULT_TABLES = {
     "cross_instance": ["timings"],
     "fmap_speed": ["stages"],
     "quality": ["pairs"],
+    "quality_source_point": ["pairs"],
     "stages": ["stages"],
     "train_step": ["step"],
     "scene": ["scene"],

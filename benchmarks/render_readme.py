@@ -1,7 +1,7 @@
-"""Render README.md's measured figures from the committed results files, benchmarks/results/<name>.json.
+"""Render README.md's (and docs/*.md's) measured figures from the committed results files, benchmarks/results/<name>.json.
 
-    python benchmarks/render_readme.py          # rewrite the marked blocks of README.md
-    python benchmarks/render_readme.py --check  # exit 1, naming the blocks, if README.md differs
+    python benchmarks/render_readme.py          # rewrite the marked blocks of README.md and docs/*.md
+    python benchmarks/render_readme.py --check  # exit 1, naming the blocks, if a file differs
 
 A block is `<!-- bench:NAME:start -->` ... `<!-- bench:NAME:end -->`; everything between the markers is
 generated. NAME is `<results file>.<table>` (that table, as the benchmark printed it),
@@ -112,6 +112,34 @@ def quality_summary(res):
     return (f"Over the {len(table)} deformed targets the network's mean PSNR is {mean('PSNR net'):.2f} dB against "
             f"NN's {mean('PSNR NN'):.2f} dB, with mean sharpness {mean('sharp net'):.2f} (goal >= 0.9); per target "
             "and goal, the table.")
+
+
+def heads(res):
+    """The heads side by side on the ground-truth benchmark: means over the deformed targets and over the
+    self-reconstructions of quality.json (colour head) and quality_source_point.json (source-point head,
+    with nn and fmap scored on the same targets, same seeds)."""
+    colour = rows(_table(res, "quality", "pairs"))
+    point = rows(_table(res, "quality_source_point", "pairs"))
+    if sorted((r["source"], r["target"]) for r in colour) != sorted((r["source"], r["target"]) for r in point):
+        raise ValueError("quality.json and quality_source_point.json score different targets")
+    out = [{"method": "network, colour head", "table": colour, "suffix": "net"},
+           {"method": "network, source-point head", "table": point, "suffix": "net"},
+           {"method": "nn (no network)", "table": point, "suffix": "NN"},
+           {"method": "fmap (no network)", "table": point, "suffix": "fmap"}]
+    columns = ["method", "deformed: PSNR", "sharpness", "histogram", "self: PSNR"]
+    lines = []
+    for m in out:
+        deformed = [r for r in m["table"] if r["target"] != "self"]
+        selves = [r for r in m["table"] if r["target"] == "self"]
+        mean = lambda rs, key: sum(float(r[f"{key} {m['suffix']}"]) for r in rs) / len(rs)  # noqa: E731
+        lines.append([m["method"], f"{mean(deformed, 'PSNR'):.2f}", f"{mean(deformed, 'sharp'):.2f}",
+                      f"{mean(deformed, 'hist'):.3f}", f"{mean(selves, 'PSNR'):.2f}"])
+    n_def = sum(r["target"] != "self" for r in point)
+    n_self = len(point) - n_def
+    return (markdown({"columns": columns, "rows": lines}) +
+            f"\n\n*Means over {n_def} deformed targets and {n_self} self-reconstructions of "
+            f"{', '.join(sorted({r['source'] for r in point}))}: the colour head's rows from `quality.json`, the others from "
+            "`quality_source_point.json` (the same targets and seeds).*")
 
 
 def _nearest(table_rows, key, to):
@@ -238,16 +266,27 @@ def dag_sentence(res):
             + " (dry-run listing included).")
 
 
+def dag_per_target(res):
+    """docs/cluster.md: jobs each target adds, from the full dry runs of the two largest sizes."""
+    d = {int(r["targets"].replace(",", "")): int(r["jobs"].replace(",", "")) for r in rows(_table(res, "dag", "dag"))
+         if r["plan"].startswith("dry run, everything")}
+    small, large = sorted(d)[-2:]
+    per = (d[large] - d[small]) / (large - small)
+    return f"Each target adds {per:.0f} jobs for the 3 sources of this project ({d[large]:,} jobs at {large:,} targets)."
+
+
 BLOCKS = {
     "demo": demo,
     "correspondence.missing": correspondence_missing,
     "fmap_speed.goal": fmap_speed_goal,
     "quality.summary": quality_summary,
+    "heads": heads,
     "speed": speed,
     "baselines.sentence": baselines_sentence,
     "scaling.sentence": scaling_sentence,
     "ablation.train": ablation_train,
     "dag.sentence": dag_sentence,
+    "dag.per_target": dag_per_target,
 }
 
 
@@ -279,25 +318,29 @@ def render(text: str, res: dict) -> tuple[str, list[str]]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--check", action="store_true", help="change nothing; exit 1 if README.md is not what the results render")
-    p.add_argument("--readme", default=str(REPO / "README.md"))
+    p.add_argument("--check", action="store_true", help="change nothing; exit 1 if a file is not what the results render")
+    p.add_argument("--readme", nargs="+", help="the files to render (default: README.md and docs/*.md)")
     p.add_argument("--results", default=str(RESULTS))
     a = p.parse_args(argv)
-    readme = Path(a.readme)
-    text = readme.read_text()
-    new, errors = render(text, load(Path(a.results)))
-    for e in errors:
-        print(f"render_readme: cannot render block {e}", file=sys.stderr)
-    if a.check:
-        stale = [m.group(2) for m, n in zip(BLOCK.finditer(text), BLOCK.finditer(new)) if m.group(3) != n.group(3)]
-        for n in stale:
-            print(f"render_readme: block {n} of {readme.name} differs from benchmarks/results: run benchmarks/render_readme.py",
-                  file=sys.stderr)
-        return 1 if stale or errors else 0
-    if new != text:
-        readme.write_text(new)
-        print(f"render_readme: {readme} updated")
-    return 1 if errors else 0
+    files = [Path(f) for f in a.readme] if a.readme else [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    results = load(Path(a.results))
+    failed = False
+    for readme in files:
+        text = readme.read_text()
+        new, errors = render(text, results)
+        for e in errors:
+            print(f"render_readme: cannot render block {e} of {readme.name}", file=sys.stderr)
+        failed |= bool(errors)
+        if a.check:
+            stale = [m.group(2) for m, n in zip(BLOCK.finditer(text), BLOCK.finditer(new)) if m.group(3) != n.group(3)]
+            for n in stale:
+                print(f"render_readme: block {n} of {readme.name} differs from benchmarks/results: run benchmarks/render_readme.py",
+                      file=sys.stderr)
+            failed |= bool(stale)
+        elif new != text:
+            readme.write_text(new)
+            print(f"render_readme: {readme} updated")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

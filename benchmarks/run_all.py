@@ -7,7 +7,8 @@ Each benchmark runs as its own process, one after the other (they would only com
 (stages, scaling, scene, baselines, ablation, correspondence, cross_instance, fmap_speed, demo) write
 results/bench/<name>.md, CSVs and PNGs; the older ones (projection, features, bake, feature_choice, dag,
 hostile, appearance_loss, train_step) print markdown, which is saved as <name>.md; quality writes
-results/bench/quality/quality.md. README.md then holds the machine (CPU model, cores, RAM, torch, date,
+results/bench/quality/quality.md, and quality_source_point (the same benchmark with the source-point
+head, scoring fmap too) results/bench/quality/source_point/quality.md. README.md then holds the machine (CPU model, cores, RAM, torch, date,
 load), a status line per benchmark and every table.
 A failing benchmark is reported in README.md and does not stop the others (exit status 1 at the end).
 
@@ -59,6 +60,9 @@ BENCHMARKS = {
     "feature_choice": ("bench_feature_choice.py", "Which feature backends carry across shapes", ["--meshes", "fish3"], [], False, False),
     "quality": ("bench_quality.py", "Quality of the cpu preset (self-reconstruction, deformed targets)",
                 ["--meshes", "fish3", "--steps", "20"], ["--meshes", "fish3", "spot", "cow", "blub"], True, False),
+    "quality_source_point": ("bench_quality.py", "Quality of the source-point head and of fmap (same targets as quality)",
+                             ["--meshes", "fish3", "--steps", "20", "--head", "source_point", "--fmap"],
+                             ["--meshes", "fish3", "spot", "cow", "blub", "--head", "source_point", "--fmap"], True, False),
     "dag": ("bench_dag.py", "Workflow DAG build time for thousands of targets", ["--sizes", "1000"], [], False, False),
     "hostile": ("bench_hostile.py", "Hostile files refused from their headers", [], [], False, False),
     "correspondence": ("bench_correspondence.py", "Correspondence (fmap) against nn and nearest point", ["--quick"], [], False, False),
@@ -75,7 +79,13 @@ BENCHMARKS = {
 }
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
 OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "fmap_speed", "demo", "train_profile", "train_load", "ablation_heads")
-WRITE_OWN_RESULTS = OWN + ("quality",)  # the others' results files run_all writes from the markdown they print
+QUALITY = {"quality": Path("quality") / "quality.md", "quality_source_point": Path("quality") / "source_point" / "quality.md"}
+WRITE_OWN_RESULTS = OWN + tuple(QUALITY)  # the others' results files run_all writes from the markdown they print
+
+
+def markdown_path(name: str, out: Path) -> Path:
+    """Where a benchmark's markdown lands: bench_quality.py writes its own under <out>/quality/."""
+    return out / QUALITY.get(name, f"{name}.md")
 
 
 def command(name: str, a, out: Path) -> list[str]:
@@ -85,7 +95,7 @@ def command(name: str, a, out: Path) -> list[str]:
         cmd += ["--out", str(out), "--threads", str(a.threads)]
         if name == "cross_instance" and a.quick:  # tiny sheets stay out of docs/
             cmd += ["--sheets", str(out / "cross_instance_sheets")]
-    elif name == "quality":
+    elif name in QUALITY:
         cmd += ["--out", str(out / "quality")]
     elif name in ("projection", "features", "train_step"):
         cmd += ["--threads", str(a.threads)]
@@ -102,7 +112,7 @@ def run_one(name: str, a, out: Path) -> dict:
     if not (HERE / BENCHMARKS[name][0]).is_file():
         return {"benchmark": name, "status": "missing", "wall_s": 0.0, "command": BENCHMARKS[name][0],
                 "text": f"`benchmarks/{BENCHMARKS[name][0]}` is not in this checkout.\n"}
-    md_path = out / "quality" / "quality.md" if name == "quality" else out / f"{name}.md"
+    md_path = markdown_path(name, out)
     md_path.unlink(missing_ok=True)
     cmd = command(name, a, out)
     log = out / "logs" / f"{name}.log"
@@ -121,7 +131,7 @@ def run_one(name: str, a, out: Path) -> dict:
         stdout, stderr = (s.decode() if isinstance(s, bytes) else s for s in (stdout, stderr))
     seconds = time.perf_counter() - start
     log.write_text(f"$ {' '.join(cmd)}\n\n--- stdout\n{stdout}\n--- stderr\n{stderr}")
-    if rc == 0 and name not in OWN and name != "quality":
+    if rc == 0 and name not in OWN and name not in QUALITY:
         common.write_bytes_atomic(md_path, stdout.encode())
     if rc == 0 and name not in OWN and name not in WRITE_OWN_RESULTS:  # scripts that only print: their results file
         text = md_path.read_text() if md_path.is_file() else stdout
@@ -170,7 +180,7 @@ def main(argv=None):
     total = time.perf_counter() - t0
     if a.only:  # keep the sections of benchmarks not rerun now, from their files of an earlier run
         for name in (n for n in BENCHMARKS if n not in names):
-            md_path = out / "quality" / "quality.md" if name == "quality" else out / f"{name}.md"
+            md_path = markdown_path(name, out)
             if md_path.is_file():
                 when = time.strftime("%Y-%m-%d %H:%M", time.localtime(md_path.stat().st_mtime))
                 results.append({"benchmark": name, "status": f"earlier run ({when})", "wall_s": float("nan"),

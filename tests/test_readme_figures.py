@@ -44,6 +44,9 @@ def test_every_block_names_something_that_renders():
     readme = (REPO / "README.md").read_text()
     names = re.findall(r"<!-- bench:([\w.]+):start -->", readme)
     assert len(names) == len(re.findall(r"<!-- bench:[\w.]+:end -->", readme)) and len(names) >= 30
+    cluster = (REPO / "docs" / "cluster.md").read_text()  # docs/*.md are rendered too
+    assert {"dag.dag", "dag.meta", "dag.per_target"} <= set(re.findall(r"<!-- bench:([\w.]+):start -->", cluster))
+    names += re.findall(r"<!-- bench:([\w.]+):start -->", cluster)
     results = render_readme.load()
     for name in names:
         assert render_readme.render_block(name, results).strip(), name

@@ -1,6 +1,7 @@
 """One settings tree: the presets, the schema, the runtime classes and the CLI agree on every key and default."""
 
 import dataclasses
+import inspect
 import re
 import typing
 from pathlib import Path
@@ -100,6 +101,7 @@ def test_runtime_classes_take_their_defaults_from_the_tree():
     from tritex.model import ModelConfig, cpu_model_config, paper_model_config
     from tritex.safe_load import Limits
     from tritex.train import TrainConfig
+    from tritex.bake import bake_texture
     from tritex.transfer import BakeSettings
     from tritex.triplane import DEFAULT_PE_FREQUENCIES
 
@@ -124,6 +126,8 @@ def test_runtime_classes_take_their_defaults_from_the_tree():
         CPU.augment.count, CPU.augment.scale, CPU.augment.rotation_deg, CPU.augment.anisotropic)
 
     assert dataclasses.asdict(BakeSettings()) == {k: getattr(CPU.bake, k) for k in ("mode", "size", "gutter", "uv_mode")}
+    bake_defaults = {k: v.default for k, v in inspect.signature(bake_texture).parameters.items() if k in ("size", "gutter", "uv_mode")}
+    assert bake_defaults == {k: getattr(CPU.bake, k) for k in ("size", "gutter", "uv_mode")}
     assert Limits is settings.Limits and Limits() == CPU.limits
 
 

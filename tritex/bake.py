@@ -26,6 +26,7 @@ from .meshdata import Material, Mesh
 from .mesh import transformed
 from .progress import stage_bar
 from .render import srgb_to_linear
+from .settings import CPU
 
 UV_MODES = ("auto", "own", "xatlas")
 # Texels covered by two triangles that are not on a shared edge, as a fraction of covered texels.
@@ -245,7 +246,8 @@ def dilate(image: np.ndarray, filled: np.ndarray, iterations: int) -> tuple[np.n
 
 
 def bake_texture(
-    mesh: Mesh, color_fn, size: int = 1024, uv_mode: str = "auto", gutter: int = 4, batch_size: int = 65536
+    mesh: Mesh, color_fn, size: int = CPU.bake.size, uv_mode: str = CPU.bake.uv_mode, gutter: int = CPU.bake.gutter,
+    batch_size: int = 65536,
 ) -> Mesh:
     """A new mesh with one material whose sRGB texture holds `color_fn` over the surface.
 
