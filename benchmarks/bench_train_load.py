@@ -14,8 +14,9 @@ Settings:
   short spin, 2 threads  GOMP_SPINCOUNT=10000, KMP_BLOCKTIME=1: spin briefly, then sleep
   passive, 1 thread    passive with one thread
   tritex train         what `tritex train --threads 2` does: short spin and the ThreadTuner,
-                       which every 100 steps runs 4 steps at 2 and 4 at 1 threads and keeps the
-                       faster (here every 20 steps, so that a measurement sees it choose)
+                       which every 100 steps runs 6 steps at 2 and 6 at 1 threads and keeps 2
+                       unless 1 is clearly (15 %) faster (here every 30 steps, so that a
+                       measurement sees it choose)
   (--threads sets the 2; --settings picks a subset)
 
 The goal (issue 16): with one other CPU-bound process, a step at most 2.5x slower than on idle
@@ -101,7 +102,7 @@ def worker(spec: dict) -> None:
         trainer.step()
     trainer.profile = {}
     times = []
-    tuner = ThreadTuner(spec["threads"] if spec.get("tuner") else None, every=20)
+    tuner = ThreadTuner(spec["threads"] if spec.get("tuner") else None, every=30)
     for ran in range(spec["steps"]):
         tuner.before(ran, ran)
         start = time.perf_counter()

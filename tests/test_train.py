@@ -210,3 +210,20 @@ def test_thread_tuner_keeps_the_faster_count(monkeypatch):
     assert used[20:26] == [2, 2, 2, 1, 1, 1] and used[26:] == [2] * 14
     assert tuner.choices[0] == (3, 1) and tuner.choices[-1] == (26, 2)
     assert ThreadTuner(1).options == [] and ThreadTuner(None).options == []
+
+
+def test_thread_tuner_keeps_n_threads_unless_one_is_clearly_faster(monkeypatch):
+    """Noisy steps on idle cores: one thread only a little faster in a probe is not chosen."""
+    from tritex.threads import ThreadTuner
+
+    count = {"n": 2}
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: count.update(n=n))
+    monkeypatch.setattr(torch, "get_num_threads", lambda: count["n"])
+    tuner = ThreadTuner(2, every=20, probe=3, margin=0.85)
+    used = []
+    for ran, step_seconds in enumerate([{2: 0.20, 1: 0.18}] * 20 + [{2: 0.20, 1: 0.16}] * 20):
+        tuner.before(ran, ran)
+        used.append(count["n"])
+        tuner.after(ran, step_seconds[count["n"]])
+    assert used[6:20] == [2] * 14  # 0.18 s is not 15 % faster than 0.20 s
+    assert used[26:] == [1] * 14  # 0.16 s is

@@ -85,12 +85,15 @@ class ThreadTuner:
     So every `every` steps the trainer runs `probe` steps at each count, and keeps the faster one
     until the next probe: idle machines get both cores, loaded ones one. The probe steps are
     ordinary training steps (only the thread count differs), so nothing is wasted but the slower
-    probe. `choices` records (step, threads) each time the count changes.
+    probe. Steps vary in cost (random views), so one thread must be `margin` faster to be chosen:
+    on idle cores N threads win by less than a loaded machine favours one thread, and a 4-step
+    probe without the margin kept picking one thread on idle cores (bench_train_load.py gives both
+    ratios). `choices` records (step, threads) each time the count changes.
     """
 
-    def __init__(self, threads: int, every: int = 100, probe: int = 4):
+    def __init__(self, threads: int, every: int = 100, probe: int = 6, margin: float = 0.85):
         self.options = [int(threads), 1] if threads and int(threads) > 1 else []
-        self.every, self.probe = int(every), int(probe)
+        self.every, self.probe, self.margin = int(every), int(probe), float(margin)
         self.times: dict[int, list[float]] = {}
         self.current = int(threads or 1)
         self.choices: list[tuple[int, int]] = []
@@ -115,7 +118,8 @@ class ThreadTuner:
                 later = sorted(times[1:] or times)
                 return later[len(later) // 2]
 
-            self.current = min(self.times, key=lambda t: typical(self.times[t]))
+            many, one = (typical(self.times[t]) if t in self.times else float("inf") for t in self.options)
+            self.current = self.options[1] if one < self.margin * many else self.options[0]
             self.times = {}
             self._set(self.current, step)
 
