@@ -52,13 +52,9 @@ def snakemake_cmd(work: Path, *extra) -> list[str]:
     return snakemake_command(work, "--configfile", work / "config.yaml", "--cores", "1", "-n", "--quiet", "rules", "host", *extra)
 
 
-def env() -> dict:
-    return tool_env()
-
-
 def measure(cmd: list[str]) -> tuple[float, float, int]:
     """(wall s, peak RSS MB, job count) of one dry run."""
-    proc = subprocess.run(["/usr/bin/time", "-f", "TIME %e %M", *cmd], env=env(), capture_output=True, text=True)
+    proc = subprocess.run(["/usr/bin/time", "-f", "TIME %e %M", *cmd], env=tool_env(), capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"dry run failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     wall, rss_kb = re.findall(r"^TIME ([\d.]+) (\d+)$", proc.stderr, re.M)[-1]
@@ -94,7 +90,7 @@ def first_submission(work: Path, *extra: str) -> tuple[float, float]:
         "--cluster-generic-submit-cmd", script, "--jobs", "1", "--quiet", "rules", "host", *extra,
     )
     start = time.time()
-    proc = subprocess.run(["/usr/bin/time", "-f", "TIME %e %M", *cmd], env=env(), capture_output=True, text=True)
+    proc = subprocess.run(["/usr/bin/time", "-f", "TIME %e %M", *cmd], env=tool_env(), capture_output=True, text=True)
     if not stamp.exists():
         raise RuntimeError(f"no job was submitted:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     rss_kb = re.findall(r"^TIME ([\d.]+) (\d+)$", proc.stderr, re.M)[-1][1]
@@ -110,7 +106,7 @@ def profile(work: Path, top: int = 15) -> str:
     out = work / "dag.prof"
     cmd = snakemake_cmd(work)
     cmd[1:3] = ["-m", "cProfile", "-o", str(out), "-m", "snakemake"]
-    subprocess.run(cmd, env=env(), capture_output=True, text=True, check=True)
+    subprocess.run(cmd, env=tool_env(), capture_output=True, text=True, check=True)
     stats = pstats.Stats(str(out))
     total = max(ct for (_, _, _, ct, _) in stats.stats.values())
     lines = [f"profile of the full dry run, {total:.1f} s under cProfile:"]

@@ -94,7 +94,9 @@ def bench_source(name: str, out: Path, steps: int | None, head: str = "colour", 
         prepared = [work / "results" / "normalized" / f"{t}.glb", work / "results" / "features" / f"{t}.h5",
                     work / "results" / "normalized" / f"{t}.json"]
         scored = {}
-        for label, method, palette in (("nn", "nn", "none"), ("raw", "network", "none"), ("fmap", "fmap", "none"))[:3 if fmap else 2]:
+        # label, method, palette
+        scorings = [("nn", "nn", "none"), ("raw", "network", "none")] + ([("fmap", "fmap", "none")] if fmap else [])
+        for label, method, palette in scorings:
             glb = work / label / f"{t}.glb"
             # the source-point head copies the full-resolution source's texels, as in the workflow; fmap needs no model
             transfer_one(None if method == "fmap" else model, *prepared, glb, method, BakeSettings(), palette,

@@ -106,12 +106,20 @@ def fmap_speed_goal(res, goal_s=15.0):
             f"{verdict} the {goal_s:.0f} s goal.")
 
 
+def _mean(table_rows: list[dict], column: str) -> float:
+    return sum(float(r[column]) for r in table_rows) / len(table_rows)
+
+
+def _count(cell: str) -> int:
+    """A table's integer cell, thousands separators and all ("19,018")."""
+    return int(cell.replace(",", ""))
+
+
 def quality_summary(res):
     table = [r for r in rows(_table(res, "quality", "pairs")) if r["target"] != "self"]
-    mean = lambda key: sum(float(r[key]) for r in table) / len(table)  # noqa: E731
-    return (f"Over the {len(table)} deformed targets the network's mean PSNR is {mean('PSNR net'):.2f} dB against "
-            f"NN's {mean('PSNR NN'):.2f} dB, with mean sharpness {mean('sharp net'):.2f} (goal >= 0.9); per target "
-            "and goal, the table.")
+    return (f"Over the {len(table)} deformed targets the network's mean PSNR is {_mean(table, 'PSNR net'):.2f} dB against "
+            f"NN's {_mean(table, 'PSNR NN'):.2f} dB, with mean sharpness {_mean(table, 'sharp net'):.2f} (goal >= 0.9); "
+            "per target and goal, the table.")
 
 
 def heads(res):
@@ -131,9 +139,9 @@ def heads(res):
     for m in out:
         deformed = [r for r in m["table"] if r["target"] != "self"]
         selves = [r for r in m["table"] if r["target"] == "self"]
-        mean = lambda rs, key: sum(float(r[f"{key} {m['suffix']}"]) for r in rs) / len(rs)  # noqa: E731
-        lines.append([m["method"], f"{mean(deformed, 'PSNR'):.2f}", f"{mean(deformed, 'sharp'):.2f}",
-                      f"{mean(deformed, 'hist'):.3f}", f"{mean(selves, 'PSNR'):.2f}"])
+        psnr, sharp, hist = (f"{key} {m['suffix']}" for key in ("PSNR", "sharp", "hist"))
+        lines.append([m["method"], f"{_mean(deformed, psnr):.2f}", f"{_mean(deformed, sharp):.2f}",
+                      f"{_mean(deformed, hist):.3f}", f"{_mean(selves, psnr):.2f}"])
     n_def = sum(r["target"] != "self" for r in point)
     n_self = len(point) - n_def
     return (markdown({"columns": columns, "rows": lines}) +
@@ -143,8 +151,8 @@ def heads(res):
 
 
 def _nearest(table_rows, key, to):
-    return [r for r in table_rows if int(r[key].replace(",", "")) == min((int(x[key].replace(",", "")) for x in table_rows),
-                                                                          key=lambda f: abs(f - to))]
+    near = min((_count(x[key]) for x in table_rows), key=lambda f: abs(f - to))
+    return [r for r in table_rows if _count(r[key]) == near]
 
 
 # The figures the speed table quotes from a print-only benchmark's own table, where its results file has
@@ -258,18 +266,20 @@ def ablation_train(res):
     return f"Each training took {t['min_s']:.0f}-{t['max_s']:.0f} s at {t['min_rss_gb']:.2f}-{t['max_rss_gb']:.2f} GB."
 
 
+def _full_dry_runs(res) -> list[dict]:
+    """bench_dag's rows of the dry runs that plan everything, one per project size."""
+    return [r for r in rows(_table(res, "dag", "dag")) if r["plan"].startswith("dry run, everything")]
+
+
 def dag_sentence(res):
-    d = rows(_table(res, "dag", "dag"))
-    dry = [r for r in d if r["plan"].startswith("dry run, everything")]
     return ("DAG build time, measured by dry run on 2 cores (`benchmarks/bench_dag.py`): "
-            + ", ".join(f"{int(r['targets'].replace(',', '')):,} targets {float(r['wall (s)']):.0f} s" for r in dry)
+            + ", ".join(f"{_count(r['targets']):,} targets {float(r['wall (s)']):.0f} s" for r in _full_dry_runs(res))
             + " (dry-run listing included).")
 
 
 def dag_per_target(res):
     """docs/cluster.md: jobs each target adds, from the full dry runs of the two largest sizes."""
-    d = {int(r["targets"].replace(",", "")): int(r["jobs"].replace(",", "")) for r in rows(_table(res, "dag", "dag"))
-         if r["plan"].startswith("dry run, everything")}
+    d = {_count(r["targets"]): _count(r["jobs"]) for r in _full_dry_runs(res)}
     small, large = sorted(d)[-2:]
     per = (d[large] - d[small]) / (large - small)
     return f"Each target adds {per:.0f} jobs for the 3 sources of this project ({d[large]:,} jobs at {large:,} targets)."

@@ -95,7 +95,6 @@ class ThreadTuner:
         self.options = [int(threads), 1] if threads and int(threads) > 1 else []
         self.every, self.probe, self.margin = int(every), int(probe), float(margin)
         self.times: dict[int, list[float]] = {}
-        self.current = int(threads or 1)
         self.choices: list[tuple[int, int]] = []
 
     def _set(self, threads: int, step: int) -> None:
@@ -119,9 +118,8 @@ class ThreadTuner:
                 return later[len(later) // 2]
 
             many, one = (typical(self.times[t]) if t in self.times else float("inf") for t in self.options)
-            self.current = self.options[1] if one < self.margin * many else self.options[0]
             self.times = {}
-            self._set(self.current, step)
+            self._set(self.options[1] if one < self.margin * many else self.options[0], step)
 
     def after(self, ran: int, seconds: float) -> None:
         """Call after the step with its wall time."""
