@@ -42,3 +42,13 @@ def run_snakemake(workdir: Path, *args, check=True, timeout=1200) -> subprocess.
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="module")
+def normalized_fish(tmp_path_factory):
+    """A folder holding fish3 normalized, as the workflow's first stage writes it: n.glb and n.json."""
+    from tritex.mesh import normalize_file
+
+    tmp = tmp_path_factory.mktemp("fish")
+    normalize_file(shared_mesh("fish/quaternius_fish3.glb"), tmp / "n.glb", tmp / "n.json")
+    return tmp

@@ -25,6 +25,9 @@ from selenium.webdriver.chrome.service import Service
 from conftest import REPO, run_snakemake
 from test_workflow import TINY, tiny_project
 
+# A workflow run and a browser: about 95 s on an idle Xeon, so these run with the slow tests.
+pytestmark = pytest.mark.slow
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 BLENDER = shutil.which("blender")

@@ -15,13 +15,12 @@ from tritex.deform import make_benchmark
 from tritex.evaluate import evaluate_pair, write_table
 from tritex.mesh_io import load_mesh, save_glb
 from tritex.mesh import normalize_file
+from tritex.provenance import make_record, stamped
 
 
 @pytest.fixture(scope="module")
-def fish(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("eval")
-    normalize_file(shared_mesh("fish/quaternius_fish3.glb"), tmp / "n.glb", tmp / "n.json")
-    return tmp
+def fish(normalized_fish):
+    return normalized_fish
 
 
 def test_self_pair_is_perfect_and_a_recoloured_one_is_not(fish, tmp_path):
@@ -82,6 +81,10 @@ def test_evaluate_cli_and_make_benchmark_cli(fish, tmp_path, capsys):
     pair = tmp_path / "pair.json"
     args = ["evaluate-pair", str(fish / "n.glb"), str(gt), str(pair), "--frame", str(tmp_path / "t.json"),
             "--gt", str(gt), "--label", "fish", "fish3", "aniso", "network", "--size", "64"]
+    assert main(args) == 2 and not pair.exists()  # the ground truth is no transfer: its record says make-benchmark
+    result = tmp_path / "result.glb"  # the ground truth, recorded as the network's transfer from fish3
+    result.write_bytes(stamped(gt.read_bytes(), make_record("transfer", "fish3", {}, method="network")))
+    args[2] = str(result)
     assert main(args) == 0
     assert json.loads(pair.read_text())["psnr"] > 60  # the ground truth scored against itself
     assert main(["evaluate", str(pair), "--metrics", str(tmp_path / "m.csv"), "--summary", str(tmp_path / "s.csv"),

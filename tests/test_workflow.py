@@ -13,6 +13,7 @@ import yaml
 
 from conftest import DEMO, REPO, run_snakemake, tool_env
 from tritex.mesh_io import load_mesh
+from tritex.provenance import read_record
 
 TINY = {
     "simplify": {"faces": 400},
@@ -100,11 +101,34 @@ def test_end_to_end_then_config_edits(tmp_path):
     # A second run has nothing to do.
     assert "Nothing to be done" in (lambda p: p.stdout + p.stderr)(run_snakemake(work, "-n", "--cores", "2", *cfg))
 
+    # Every GLB a stage wrote says which stage, method and source made it.
+    stages = {"normalized": "normalize", "simplified": "simplify", "augmented": "augment", "transfer": "transfer",
+              "compare": "transfer"}
+    for glb in res.rglob("*.glb"):
+        record = read_record(glb)
+        assert record is not None, glb
+        folder = glb.relative_to(res).parts[0]
+        if folder in stages:
+            assert record["stage"] == stages[folder], glb
+    assert read_record(res / "compare" / "network" / "fish" / "clownfish" / "shark.glb")["method"] == "network"
+    assert read_record(res / "scenes" / "farm.glb")["method"] == "fmap"
+
     # The inspection-only triplanes are their own target: it runs only triplane jobs.
     jobs = planned_jobs(run_snakemake(work, "-n", "--cores", "2", "triplanes", *cfg))
     assert set(jobs) == {"triplane", "triplanes"} and jobs["triplane"] >= 2, jobs
     run_snakemake(work, "--cores", "2", "triplanes", *cfg)
     assert all((res / "triplanes" / f"{name}.h5").exists() for name in ("clownfish", "shark"))
+
+    # Another method reruns the transfers it makes, and nothing upstream; the scores follow the files.
+    config["transfer"] = {**config["transfer"], "method": "nn"}
+    write_config(work, config)
+    jobs = planned_jobs(run_snakemake(work, "-n", "--cores", "2", *cfg))
+    assert jobs.get("transfer") == 1 and jobs.get("scene_transfer") == 1, jobs
+    assert not {"train", "transfer_compare", "correspond", "features", "normalize"} & set(jobs), jobs
+    run_snakemake(work, "--cores", "2", *cfg)
+    assert read_record(res / "transfer" / "fish" / "clownfish" / "shark.glb")["method"] == "nn"
+    with open(res / "eval" / "metrics.csv") as fh:
+        assert sorted(r["method"] for r in csv.DictReader(fh)) == ["network", "nn"]
 
     # Adding a target plans only that target's chain: no retraining, nothing recomputed for shark.
     config["categories"]["fish"]["targets"]["pig"] = "meshes/pig.glb"
@@ -134,30 +158,37 @@ def test_end_to_end_then_config_edits(tmp_path):
     assert len(log) == 1 and "broken.off" in log[0] and "NaN" in log[0]
 
 
-def test_one_shot_run_caches_and_adds_one_target(tmp_path):
+@pytest.mark.slow  # whole one-shot runs: 18-59 s on an idle Xeon
+def test_one_shot_run_reruns_what_the_method_needs_and_adds_one_target(tmp_path):
+    """fmap, then nn, then the network, in one folder: each hands out its own file; then one more target."""
     out = tmp_path / "out"
     settings = json.dumps({k: v for k, v in TINY.items() if k not in ("evaluation", "transfer")})
     base = [sys.executable, "-m", "tritex", "run", "--source", str(DEMO / "fish" / "clownfish.glb"), "--out", str(out),
-            "--method", "network", "--settings", settings, "--target", str(DEMO / "fish" / "shark.glb")]
-    proc = subprocess.run(base, env=tool_env(), capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+            "--settings", settings, "--target", str(DEMO / "fish" / "shark.glb")]
+    log = out / "results" / "logs" / "tritex-run.log"
+    first = out / "shark.glb"
+    for method in ("fmap", "nn", "network"):
+        proc = subprocess.run(base + ["--method", method], env=tool_env(), capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert read_record(first)["method"] == method
+        assert "rule transfer:" in log.read_text()  # the log holds the latest run only
+        assert ("rule train:" in log.read_text()) == (method == "network")
+        assert trimesh.load(first, force="mesh").visual.kind == "texture"
     # One progress line per change, ending with every job done; Snakemake's own log went to a file.
     assert re.search(r"^\[\d+/\d+ jobs done\] running: train$", proc.stderr, re.M)
     assert re.search(r"^\[(\d+)/\1 jobs done\]$", proc.stderr, re.M)
-    assert "rule train:" in (out / "results" / "logs" / "tritex-run.log").read_text()
-    first = out / "shark.glb"
-    assert trimesh.load(first, force="mesh").visual.kind == "texture"
     model = next((out / "results" / "models").rglob("*.pt"))
-    stamps = (first.stat().st_mtime_ns, model.stat().st_mtime_ns,
-              (out / "results" / "transfer" / "run" / "clownfish" / "shark.glb").stat().st_mtime_ns)
-    proc = subprocess.run(base + [str(DEMO / "quadrupeds" / "pig.glb")], env=tool_env(), capture_output=True, text=True)
+    stamps = (model.stat().st_mtime_ns, (out / "results" / "transfer" / "run" / "clownfish" / "shark.glb").stat().st_mtime_ns)
+    proc = subprocess.run(base + [str(DEMO / "quadrupeds" / "pig.glb"), "--method", "network"], env=tool_env(),
+                          capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert (out / "pig.glb").exists()
-    assert model.stat().st_mtime_ns == stamps[1]
-    assert (out / "results" / "transfer" / "run" / "clownfish" / "shark.glb").stat().st_mtime_ns == stamps[2]
-    assert "rule train" not in (out / "results" / "logs" / "tritex-run.log").read_text()
+    assert read_record(out / "pig.glb")["method"] == "network"
+    assert model.stat().st_mtime_ns == stamps[0]
+    assert (out / "results" / "transfer" / "run" / "clownfish" / "shark.glb").stat().st_mtime_ns == stamps[1]
+    assert "rule train" not in log.read_text()
 
 
+@pytest.mark.slow  # whole one-shot runs: 18-59 s on an idle Xeon
 def test_one_shot_nn_needs_no_model(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "tritex", "run", "--source", str(DEMO / "fish" / "clownfish.glb"),

@@ -149,14 +149,14 @@ def map_picture(source_glb, target_glb, source_h5, target_h5, map_h5, out_png, s
     the target painted with the source coordinates each of its points maps to (bottom), from the
     feature views. A part that lands on the matching part has the matching colour."""
     from tritex.features.store import read_features
-    from tritex.transfer import SourceAsset, load_dense_map, mapped_points
+    from tritex.transfer import MapLookup, SourceAsset, load_dense_map
 
     source = SourceAsset.load(source_glb, source_h5)
     target_features = read_features(target_h5)
     target = load_mesh(target_glb)
     dense = load_dense_map(map_h5, source, target_features)
     source_colours = surface_colours(source.mesh.vertices, source.mesh.vertices)
-    target_colours = surface_colours(mapped_points(dense, target_features, target.vertices), source.mesh.vertices)
+    target_colours = surface_colours(MapLookup(dense, source, target_features).points(target.vertices), source.mesh.vertices)
     names = ["front", "side", "three-quarter"]
     top = render_views(source.mesh.bare(), FEATURE_VIEWS, size, source_colours, [f"source {n}" for n in names])
     bottom = render_views(target.bare(), FEATURE_VIEWS, size, target_colours, [f"target {n}" for n in names])

@@ -29,6 +29,7 @@ from .gltf_header import read_header
 from .atomic import write_bytes_atomic, write_json_atomic
 from .errors import MeshError
 from .mesh_io import load_trimesh_scene, piece_from_trimesh, save_glb
+from .provenance import make_record, read_record, stamped
 from .meshdata import merge
 
 MANIFEST_VERSION = 1
@@ -261,7 +262,7 @@ def extract_part(scene_path, geometry_name: str, out_glb) -> None:
     scene = load_scene(scene_path)
     inst = _instance_of_geometry(scene, scene_path, geometry_name)
     pieces = [piece_from_trimesh(scene.geometry[g], path=scene_path)[0] for g in inst.geometries]
-    save_glb(merge(pieces), out_glb)
+    save_glb(merge(pieces), out_glb, make_record("scene-extract", Path(scene_path).name, {"geometry": geometry_name}))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -356,4 +357,8 @@ def assemble_scene(scene_path, manifest: dict, part_glbs: dict, out_glb) -> None
     for inst in by_node.values():
         if inst.frames != (inst.node,) and inst.frames[0] not in gone:
             _show(scene, inst, inst.geometries)
-    write_bytes_atomic(out_glb, scene.export(file_type="glb"))
+    parts = {pid: read_record(path) or {} for pid, path in sorted(part_glbs.items())}
+    methods = sorted({str(r.get("method")) for r in parts.values() if r.get("method")})
+    settings = {"plan": manifest, "parts": {pid: r.get("settings_hash") for pid, r in parts.items()}}
+    record = make_record("scene-assemble", scene_path.name, settings, method=",".join(methods) or None)
+    write_bytes_atomic(out_glb, stamped(scene.export(file_type="glb"), record))

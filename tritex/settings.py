@@ -44,6 +44,26 @@ class Features:
     view_size: int = 224
 
 
+# What each feature backend reads besides the geometry: whether it renders views (features.views,
+# features.view_size) and which `features.weights` keys it loads. Settings no chosen backend reads
+# neither reach the features stage nor enter the feature files' config hash, so editing them reruns nothing.
+FEATURE_BACKENDS: dict[str, dict] = {
+    "geometric": {"views": False, "weights": ()},
+    "multiview": {"views": True, "weights": ()},
+    "dino": {"views": True, "weights": ("dino",)},
+    "diff3f": {"views": True, "weights": ("diff3f", "sd", "controlnet_depth", "controlnet_normal", "dino")},
+}
+
+
+def uses_views(backends) -> bool:
+    return any(FEATURE_BACKENDS[b]["views"] for b in backends)
+
+
+def weight_keys(backends) -> set[str]:
+    """The `features.weights` keys the backends load."""
+    return {k for b in backends for k in FEATURE_BACKENDS[b]["weights"]}
+
+
 @dataclass(frozen=True)
 class Triplane:
     resolution: int = 64

@@ -10,6 +10,7 @@ sys.path.insert(0, str(Path(workflow.basedir)))
 from tritex.codeversion import code_versions
 from tritex.errors import ConfigError
 from tritex.config import NAME, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
+from tritex.settings import uses_views, weight_keys
 
 try:
     for _path in workflow.configfiles:
@@ -49,11 +50,32 @@ TRANSFERS = [(c, s, t) for c, s in PAIRS for t in sorted(CATEGORIES[c].get("targ
 ON_GPU = PRESET == "paper"
 
 
+# Change detection. Snakemake's params trigger compares every params entry except functions that take
+# `input`, `output`, `threads` or `resources` (docs/design.md). So every setting reaches a rule through a
+# constant or a wildcards-only params entry that holds exactly what its command uses, and params
+# computed from `input` carry file paths only. A setting that changes how a job runs but never what it
+# writes goes through `unchecked`, so editing it reruns nothing.
+
+
+def unchecked(value):
+    """A params entry the params trigger skips on purpose (a function of `threads`): for settings that
+    change how a job runs, never what it writes (caps that can only refuse a file, checkpoint cadence, device)."""
+
+    def runtime_only(wildcards, threads):
+        return value
+
+    return runtime_only
+
+
 def _feature_args():
+    """The features stage's arguments: only what its backends read (`tritex.settings.FEATURE_BACKENDS`)."""
     f = CFG["features"]
     args = [f"--backend {shlex.quote(b)}" for b in f["backend"]]
-    args += [f"--weights {shlex.quote(k + '=' + v)}" for k, v in sorted(f["weights"].items())]
-    args += [f"--views {f['views']}", f"--view-size {f['view_size']}", f"--seed {CFG['seed']}"]
+    used = weight_keys(f["backend"])
+    args += [f"--weights {shlex.quote(k + '=' + v)}" for k, v in sorted(f["weights"].items()) if k in used]
+    if uses_views(f["backend"]):
+        args += [f"--views {f['views']}", f"--view-size {f['view_size']}"]
+    args.append(f"--seed {CFG['seed']}")
     return " ".join(args)
 
 
@@ -61,21 +83,36 @@ FEATURE_ARGS = _feature_args()
 WEIGHTED_FEATURES = any(b in ("dino", "diff3f") for b in CFG["features"]["backend"])
 FEATURE_GPU = 1 if ON_GPU and WEIGHTED_FEATURES else 0
 FEATURE_MEM_MB = 16000 if WEIGHTED_FEATURES else 3000
-# Only the sections that change a model go into its params, so editing e.g. `bake` retrains nothing.
+# Only what changes a model goes into its compared params, so editing e.g. `bake` retrains nothing; the
+# checkpoint cadence and the device change where and how a training runs, not the model it writes, and
+# the appearance loss's weights reach only the loss that loads them (splice).
+TRAIN_RUNTIME_KEYS = ("checkpoint_every", "device")
+_TRAIN_UNREAD = () if CFG["train"]["appearance_loss"] == "splice" else ("appearance_weights",)
 TRAIN_SETTINGS = shlex.quote(
     json.dumps(
-        {k: CFG[k] for k in ("train", "model", "triplane", "seed")} | {"features": {"dims": CFG["features"]["dims"]}},
+        {k: CFG[k] for k in ("model", "triplane", "seed")}
+        | {"train": {k: v for k, v in CFG["train"].items() if k not in TRAIN_RUNTIME_KEYS + _TRAIN_UNREAD}}
+        | {"features": {"dims": CFG["features"]["dims"]}},
         sort_keys=True,
     )
 )
+TRAIN_RUNTIME = shlex.quote(json.dumps({"train": {k: CFG["train"][k] for k in TRAIN_RUNTIME_KEYS}}, sort_keys=True))
 TRAIN_GPU = 1 if ON_GPU else 0
 TRAIN_MEM_MB = 32000 if ON_GPU else 6000
-TRAIN_RUNTIME = 240 if ON_GPU else 30
-LIMIT_ARGS = (
-    "--max-faces {max_faces} --max-texture-size {max_texture_size} --max-file-mb {max_file_mb} --on-exceed {on_exceed} "
-    "--max-texture-pixels {max_texture_pixels} --max-images {max_images} --max-instanced-faces {max_instanced_faces}"
-).format(**CFG["limits"])
-BAKE_ARGS = "--bake-mode {mode} --bake-size {size} --gutter {gutter} --uv-mode {uv_mode}".format(**CFG["bake"])
+TRAIN_MINUTES = 240 if ON_GPU else 30
+# A cap that can only refuse a file never changes what normalize writes: those are unchecked. Under
+# `on_exceed: simplify` the face and texture caps reduce the mesh, so they are compared then.
+_REDUCING_LIMITS = ("max_faces", "max_texture_size") if CFG["limits"]["on_exceed"] == "simplify" else ()
+LIMIT_ARGS = " ".join(
+    [f"--on-exceed {CFG['limits']['on_exceed']}"] + [f"--{k.replace('_', '-')} {CFG['limits'][k]}" for k in _REDUCING_LIMITS]
+)
+LIMIT_GUARDS = " ".join(
+    f"--{k.replace('_', '-')} {v}" for k, v in CFG["limits"].items() if k != "on_exceed" and k not in _REDUCING_LIMITS
+)
+# A vertex bake has no texture: its size, gutter and UV mode do not reach it.
+BAKE_ARGS = (
+    "--bake-mode {mode} --bake-size {size} --gutter {gutter} --uv-mode {uv_mode}" if CFG["bake"]["mode"] == "texture" else "--bake-mode {mode}"
+).format(**CFG["bake"])
 TARGETS = sorted({t for _, _, t in TRANSFERS})
 
 
@@ -180,19 +217,26 @@ def transfer_inputs(wildcards):
     return out
 
 
-def transfer_args(wildcards, input):
-    """The `tritex transfer` arguments after the target: method, source files, map, palette."""
+def transfer_args(wildcards):
+    """The settings of one transfer (compared by the params trigger): its method, and the alignment and
+    palette where the method uses them (fmap neither aligns nor snaps; only the colour head snaps)."""
     method = wildcards.get("method", METHOD)
     args = [f"--method {method}", f"--align {ALIGN if method != 'fmap' else 'none'}"]
+    if method == "network" and CFG["model"]["head"] == "colour":
+        args.append(f"--palette {CFG['transfer']['palette']}")
+    return " ".join(args)
+
+
+def transfer_files(wildcards, input):
+    """The source's files and the map one transfer reads: paths only (input-derived params are not compared)."""
     keys = input.keys()
+    args = []
     if "model" in keys and "source_mesh" in keys:
         args.append(f"--source-mesh {shlex.quote(input.source_mesh)}")
     if "source_features" in keys:
         args.append(f"--source-features {shlex.quote(input.source_features)}")
     if "map" in keys:
         args.append(f"--map {shlex.quote(input.map)}")
-    if method == "network":
-        args.append(f"--palette {CFG['transfer']['palette']}")
     return " ".join(args)
 
 

@@ -28,6 +28,7 @@ rule normalize:
         rotation=asset_rotation,
         source_flag=asset_is_source,
         limits=LIMIT_ARGS,
+        guards=unchecked(LIMIT_GUARDS),
         version=CODE_VERSION["normalize"],
     log:
         "results/logs/normalize/{asset}.log",
@@ -41,7 +42,7 @@ rule normalize:
         runtime=10,
     shell:
         "tritex normalize {input:q} {output.mesh:q} --transform {output.transform:q} "
-        "--rotate {params.rotation} {params.source_flag} {params.limits} > {log:q} 2>&1"
+        "--rotate {params.rotation} {params.source_flag} {params.limits} {params.guards} > {log:q} 2>&1"
 
 
 rule simplify:

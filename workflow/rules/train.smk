@@ -24,6 +24,7 @@ rule train:
     params:
         preset=CFG["preset"],
         settings=TRAIN_SETTINGS,
+        runtime_settings=unchecked(TRAIN_RUNTIME),
         version=CODE_VERSION["train"],
     log:
         "results/logs/train/{category}/{source}.log",
@@ -32,11 +33,12 @@ rule train:
     threads: 2
     resources:
         mem_mb=lambda wildcards, attempt: TRAIN_MEM_MB * attempt,
-        runtime=TRAIN_RUNTIME,
+        runtime=TRAIN_MINUTES,
         gpu=TRAIN_GPU,
     conda:
         "../../envs/tritex.yaml"
     shell:
         "tritex train {input.source:q} {output.model:q} --features {input.features:q} "
         "--transforms {input.transforms:q} --normalization {input.normalization:q} "
-        "--preset {params.preset} --settings {params.settings} --threads {threads} > {log:q} 2>&1"
+        "--preset {params.preset} --settings {params.settings} --settings {params.runtime_settings} "
+        "--threads {threads} > {log:q} 2>&1"

@@ -68,6 +68,7 @@ rule transfer:
     params:
         source=transfer_source,
         args=transfer_args,
+        files=transfer_files,
         bake=BAKE_ARGS,
         version=CODE_VERSION["transfer"],
     log:
@@ -82,7 +83,7 @@ rule transfer:
         "../../envs/tritex.yaml"
     shell:
         "tritex transfer {params.source:q} {input.mesh:q} {output:q} --features {input.features:q} "
-        "--frame {input.frame:q} {params.args} {params.bake} --threads {threads} > {log:q} 2>&1"
+        "--frame {input.frame:q} {params.args} {params.files} {params.bake} --threads {threads} > {log:q} 2>&1"
 
 
 use rule transfer as transfer_compare with:
