@@ -128,6 +128,42 @@ def test_a_duplicate_key_is_one_line_before_any_job(tmp_path):
     assert "Building DAG of jobs" not in out and not (work / "results").exists()
 
 
+def alias_bomb(levels: int = 9, width: int = 9) -> str:
+    """YAML lines for `model.unet_channels` that alias one list `width` times per level: width**levels values
+    (387,420,489 by default) in about 500 bytes."""
+    rows = ["    - &a0 [" + ", ".join(["1"] * width) + "]"]
+    rows += [f"    - &a{i} [" + ", ".join([f"*a{i - 1}"] * width) + "]" for i in range(1, levels)]
+    return "model:\n  unet_channels:\n" + "\n".join(rows) + "\n"
+
+
+def test_a_yaml_alias_bomb_is_one_line_before_any_job(tmp_path):
+    """Validation would expand it (and quote it in its message); it is refused as it is read."""
+    work = tmp_path / "work"
+    work.mkdir()
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text(yaml.safe_dump(valid_config()) + alias_bomb())
+    before = cfg.read_bytes()
+    assert len(alias_bomb()) < 600
+    proc = run_snakemake(work, "-n", "--cores", "1", "--configfile", str(cfg), check=False, timeout=300)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0
+    assert f"{cfg}: its YAML aliases expand to more than 1,000,000 values" in error_line(out)
+    assert "Building DAG of jobs" not in out and not (work / "results").exists()
+    assert cfg.read_bytes() == before
+
+
+def test_yaml_anchors_of_an_honest_size_still_load(tmp_path):
+    """The control: aliases are allowed; only what they expand to is capped."""
+    from tritex.config import load_yaml
+
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text(f"categories:\n  fish: {{sources: &src {{blub: {BLUB}}}, targets: {{shark: {SHARK}}}}}\n"
+                   "  more: {sources: *src}\n" + alias_bomb(levels=3, width=4))
+    config = load_yaml(cfg)
+    assert config["categories"]["more"]["sources"] == {"blub": BLUB}
+    assert len(config["model"]["unet_channels"][2]) == 4
+
+
 def test_a_scene_glob_that_matches_no_node_warns_before_any_job(tmp_path):
     """Read from the scene's header when the workflow is parsed (here: only listing rules, no DAG, no job)."""
     config = with_changes(scenes={"farm": {"file": FARM, "assign": {"fish_*": "fish/blub", "fsh_*": "fish/blub"}}})

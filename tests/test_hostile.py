@@ -187,6 +187,85 @@ def test_bufferless_accessor_with_huge_count_is_refused_before_allocating(tmp_pa
         load_mesh(src)
 
 
+def refused_by_normalize(capsys, tmp_path, src, *needles):
+    """`tritex normalize src`: one line naming the file and every needle, nothing written, the input untouched."""
+    before = src.read_bytes()
+    code, err = run_cli(capsys, *normalize_args(tmp_path, src))
+    assert_clean_failure(code, err, tmp_path, str(src), *needles)
+    assert src.read_bytes() == before
+
+
+def past_declared_end_glb(path, images: int = 3, side: int = 8192):
+    """A GLB whose 12-byte header declares a total length that ends with its JSON chunk, while `images`
+    side x side textures (1-bit PNGs, KBs each) follow in a BIN chunk: what the header check never saw."""
+    png = png_bytes(PIL.Image.new("1", (side, side), 1))
+    header, binary = gltf_parts(TET_V, TET_F, uv=TET_UV, image={"data": png, "mimeType": "image/png"})
+    header["images"] = header["images"] * images
+    header["textures"] = [{"source": i} for i in range(images)]
+    header["materials"] = [{"pbrMetallicRoughness": {"baseColorTexture": {"index": i}}} for i in range(images)]
+    prim = header["meshes"][0]["primitives"][0]
+    header["meshes"][0]["primitives"] = [dict(prim, material=i) for i in range(images)]
+    data = bytearray(glb_bytes(header, binary))
+    json_end = 20 + struct.unpack_from("<I", data, 12)[0]
+    struct.pack_into("<I", data, 8, json_end)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_glb_whose_declared_length_hides_its_textures_is_refused(tmp_path, capsys):
+    src = past_declared_end_glb(tmp_path / "short.glb")
+    declared = struct.unpack_from("<I", src.read_bytes(), 8)[0]
+    refused_by_normalize(capsys, tmp_path, src, f"declares {declared:,} bytes, but the file has {src.stat().st_size:,}",
+                         "read unchecked")
+    # Control: the same file with its true length is refused by the texture pixel cap, which now sees its images.
+    fixed = bytearray(src.read_bytes())
+    struct.pack_into("<I", fixed, 8, len(fixed))
+    (tmp_path / "whole.glb").write_bytes(bytes(fixed))
+    with pytest.raises(MeshError, match="textures decode to 201,326,592 pixels"):
+        load_mesh(tmp_path / "whole.glb")
+
+
+def accessors_without_data_glb(path, kind: str, count: int = 40_000_000):
+    """A tetrahedron plus accessors of `count` VEC3 floats that no byte of the file holds: three unused
+    bufferless ones (`unused`), or one sparse or bufferless POSITION of a second primitive."""
+    header, binary = gltf_parts(TET_V, TET_F)
+    accessor = {"componentType": 5126, "type": "VEC3", "count": count}
+    if kind == "sparse":
+        accessor["sparse"] = {"count": 1, "indices": {"bufferView": 1, "componentType": 5125}, "values": {"bufferView": 0}}
+    header["accessors"] += [dict(accessor) for _ in range(3 if kind == "unused" else 1)]
+    if kind != "unused":
+        header["meshes"][0]["primitives"].append({"attributes": {"POSITION": len(header["accessors"]) - 1}, "indices": 1})
+    path.write_bytes(glb_bytes(header, binary))
+    return path
+
+
+@pytest.mark.parametrize("kind, needle", [
+    ("unused", "its glTF accessors declare 1,373 MB of data, over the cap of 512 MB (limits.max_file_mb)"),
+    ("bufferless", "its meshes declare 40,000,004 vertices, over the 3,000,000 that 1,000,000 faces can use (limits.max_faces)"),
+    ("sparse", "its meshes declare 40,000,004 vertices, over the 3,000,000"),
+])
+def test_accessors_without_data_count_what_they_declare(tmp_path, capsys, kind, needle):
+    src = accessors_without_data_glb(tmp_path / f"{kind}.glb", kind)
+    assert src.stat().st_size < 2000
+    refused_by_normalize(capsys, tmp_path, src, needle)
+
+
+def test_an_accessor_past_its_view_or_a_short_data_uri_is_one_line(tmp_path, capsys):
+    """trimesh would stop on a bare AssertionError; the header check names the accessor or the view."""
+    import base64
+
+    header, binary = gltf_parts(TET_V, TET_F)
+    header["buffers"] = [{"byteLength": len(binary), "uri": "data:application/octet-stream;base64," + base64.b64encode(binary[:20]).decode()}]
+    src = tmp_path / "datauri.gltf"
+    src.write_text(json.dumps(header))
+    refused_by_normalize(capsys, tmp_path, src, "glTF bufferView 0 (bytes 0..48) lies outside buffer 0 of 20 bytes")
+    header, binary = gltf_parts(TET_V, TET_F)
+    header["accessors"][0]["count"] = 5  # 60 bytes from a 48-byte view
+    src = tmp_path / "long.glb"
+    src.write_bytes(glb_bytes(header, binary))
+    refused_by_normalize(capsys, tmp_path, src, "glTF accessor 0 needs 60 bytes of bufferView 0, which holds 48")
+
+
 @pytest.mark.parametrize("kind", ["points", "empty_indices", "ply_vertices_only"])
 def test_zero_faces(tmp_path, capsys, kind):
     if kind == "ply_vertices_only":

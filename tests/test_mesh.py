@@ -8,6 +8,7 @@ import trimesh
 
 from conftest import shared_mesh
 from tritex.mesh_io import load_mesh, save_glb
+from tritex.provenance import read_record
 from tritex.meshdata import Material, Mesh
 from tritex.mesh import (
     AugmentConfig,
@@ -161,9 +162,14 @@ def test_simplify_respects_budget(tmp_path):
 
 
 def test_simplify_passes_small_meshes_through_unchanged(tmp_path):
+    """Every byte of the mesh is kept; only the glTF JSON gains the simplify stage's record."""
+    import struct
+
     src = shared_mesh("fish/quaternius_fish3.glb")
     simplify_file(src, tmp_path / "s.glb", 10000)
-    assert (tmp_path / "s.glb").read_bytes() == src.read_bytes()
+    out, data = (tmp_path / "s.glb").read_bytes(), src.read_bytes()
+    assert out[20 + struct.unpack("<I", out[12:16])[0]:] == data[20 + struct.unpack("<I", data[12:16])[0]:]
+    assert read_record(tmp_path / "s.glb")["stage"] == "simplify"
 
 
 def test_augment_is_deterministic_and_in_range(tmp_path):

@@ -72,6 +72,7 @@ def session_alive(sid: int) -> list[str]:
     return [cmd for _, s, cmd in processes().values() if s == sid]
 
 
+@pytest.mark.slow  # a whole one-shot run, killed: 18-47 s each on an idle Xeon
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_the_whole_run(tmp_path, signum):
     proc, sid = start_until_training(tmp_path / "out")
@@ -83,6 +84,7 @@ def test_a_signal_stops_the_whole_run(tmp_path, signum):
     assert not (tmp_path / "out" / "results" / "models" / "run" / "clownfish.pt").exists()
 
 
+@pytest.mark.slow  # a whole one-shot run, killed: 18-47 s each on an idle Xeon
 def test_kill_9_of_tritex_run_stops_its_snakemake_and_jobs(tmp_path):
     proc, sid = start_until_training(tmp_path / "out")
     proc.kill()
@@ -90,6 +92,7 @@ def test_kill_9_of_tritex_run_stops_its_snakemake_and_jobs(tmp_path):
     wait_for(lambda: not session_alive(sid), 60, "Snakemake and its train job to end after their parent was killed")
 
 
+@pytest.mark.slow  # a whole one-shot run, killed: 18-47 s each on an idle Xeon
 def test_after_everything_was_killed_the_next_run_unlocks_and_finishes(tmp_path):
     """kill -9 of the run, Snakemake and the job leaves Snakemake's lock; the next run removes it.
 
@@ -122,6 +125,8 @@ def test_a_run_refuses_a_folder_another_run_holds(tmp_path):
 
     out = tmp_path / "out"
     out.mkdir()
+    live_config = "# the live run's config\n"
+    (out / "tritex-run.yaml").write_text(live_config)
     with open(out / ".tritex-run.lock", "w") as held:
         fcntl.flock(held, fcntl.LOCK_EX)
         held.write("4242\n")
@@ -130,6 +135,7 @@ def test_a_run_refuses_a_folder_another_run_holds(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [f"tritex run: error: {out}: another tritex run (pid 4242) is using this folder; wait for it or stop it"]
     assert not (out / "results").exists()
+    assert (out / "tritex-run.yaml").read_text() == live_config  # the lock is taken before anything is written
 
 
 def test_a_lock_with_a_live_worker_in_the_folder_is_not_removed(tmp_path):
@@ -151,12 +157,21 @@ def test_a_failed_job_is_named_with_its_log(tmp_path):
     bad = tmp_path / "bad.off"
     bad.write_text("OFF\n4 2 0\n0 0 0\n1 0 0\nnan 1 0\n0 0 1\n3 0 1 2\n3 0 1 3\n")
     out = tmp_path / "out"
-    proc = subprocess.run(run_cmd(out, TINY, bad), env=tool_env(), capture_output=True, text=True, timeout=300)
+    unaligned = TINY | {"transfer": {"align": "none"}}  # aligning loads the targets up front, and refuses it there
+    proc = subprocess.run(run_cmd(out, unaligned, bad), env=tool_env(), capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1
     last = proc.stderr.strip().splitlines()[-1]
     log = out / "results" / "logs" / "normalize" / "bad.log"
     assert last.startswith("tritex run: error: RuntimeError: the workflow failed (exit 1): job normalize failed, see "), last
     assert str(log) in last and "NaN or infinite coordinates" in last and log.is_file()
+
+
+def test_a_broken_target_is_refused_before_the_run_when_maps_are_fitted(tmp_path):
+    bad = tmp_path / "bad.off"
+    bad.write_text("OFF\n4 2 0\n0 0 0\n1 0 0\nnan 1 0\n0 0 1\n3 0 1 2\n3 0 1 3\n")
+    proc = subprocess.run(run_cmd(tmp_path / "out", TINY, bad), env=tool_env(), capture_output=True, text=True, timeout=300)
+    one_line_refusal(proc, f"{bad}: 1 vertices have NaN or infinite coordinates")
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("settings, problem", [
@@ -173,7 +188,73 @@ def test_bad_settings_are_one_line_before_anything_runs(tmp_path, settings, prob
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and problem in lines[0] and "Traceback" not in proc.stderr, proc.stderr
-    assert not (out / "results").exists() and not (out / "tritex-run.yaml").exists()
+    assert not out.exists()  # not even an empty folder
+
+
+def one_line_refusal(proc, *needles) -> str:
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize("case", ["target in out", "source in out", "hard link in out", "input in results"])
+def test_a_result_never_replaces_an_input(tmp_path, case):
+    out = tmp_path / "out"
+    out.mkdir()
+    source, target = CLOWNFISH, out / "shark.glb"
+    if case == "target in out":
+        shutil.copyfile(SHARK, target)
+    elif case == "source in out":
+        source, target = out / "shark.glb", SHARK  # the target's result is named after its stem: shark.glb
+        shutil.copyfile(CLOWNFISH, source)
+    elif case == "hard link in out":
+        outside = tmp_path / "elsewhere" / "shark.glb"
+        outside.parent.mkdir()
+        shutil.copyfile(SHARK, outside)
+        os.link(outside, target)
+        target = outside
+    else:
+        target = out / "results" / "normalized" / "shark.glb"
+        target.parent.mkdir(parents=True)
+        shutil.copyfile(SHARK, target)
+    inputs = {p: p.read_bytes() for p in (Path(source), Path(target))}
+    listing = sorted(str(p) for p in out.rglob("*"))
+    cmd = run_cmd(out, TINY, target)
+    cmd[cmd.index("--source") + 1] = str(source)
+    proc = subprocess.run(cmd, env=tool_env(), capture_output=True, text=True, timeout=120)
+    needle = "lies in" if case == "input in results" else "is an input of this run"
+    one_line_refusal(proc, needle, "shark.glb")
+    assert sorted(str(p) for p in out.rglob("*")) == listing  # nothing written, not even the lock
+    assert all(p.read_bytes() == data for p, data in inputs.items())
+
+
+def test_a_file_in_out_that_is_not_an_earlier_result_is_not_replaced(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    mine = out / "shark.glb"  # the user's own file, named as the shark's result would be
+    shutil.copyfile(CLOWNFISH, mine)
+    before = mine.read_bytes()
+    proc = subprocess.run(run_cmd(out, TINY), env=tool_env(), capture_output=True, text=True, timeout=120)
+    one_line_refusal(proc, f"{mine}: already exists and is not the result of an earlier tritex run here")
+    assert sorted(p.name for p in out.iterdir()) == ["shark.glb"] and mine.read_bytes() == before
+
+
+def test_a_target_no_map_fits_is_refused_before_the_run(tmp_path):
+    """A soup of loose triangles under fmap: named at once, not after minutes of preparing it."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    corners = rng.uniform(-1, 1, (300, 1, 3)) + rng.normal(0, 0.02, (300, 3, 3))
+    soup = tmp_path / "soup.glb"
+    trimesh.Trimesh(corners.reshape(-1, 3), np.arange(900).reshape(-1, 3), process=False).export(soup)
+    cmd = run_cmd(tmp_path / "out", TINY, soup)
+    cmd[cmd.index("--method") + 1] = "fmap"
+    proc = subprocess.run(cmd, env=tool_env(), capture_output=True, text=True, timeout=120)
+    one_line_refusal(proc, f"{soup}: its largest connected piece covers", "(300 separate pieces)", "use method nn or network")
+    assert not (tmp_path / "out").exists()
 
 
 def test_failure_message_reads_only_the_error_block(tmp_path):

@@ -71,7 +71,7 @@ def test_checkpoint_with_numpy_arrays_and_rng_state_loads(tmp_path):
              "nn": {"samples": 3, "points": np.zeros((3, 3), np.float32)}, "labels": np.array(["a", "b"]),
              "rng_numpy": np.random.default_rng(0).bit_generator.state, "model_state": {"w": torch.ones(2)}}
     torch.save(state, tmp_path / "ok.pt")
-    back = load_checkpoint(tmp_path / "ok.pt")
+    back = read_checkpoint(tmp_path / "ok.pt")  # the allow-list alone: load_checkpoint also wants a whole model
     assert np.array_equal(back["pca"]["mean"], np.arange(3.0)) and back["pca"]["components"].dtype == np.float32
     assert list(back["labels"]) == ["a", "b"] and torch.equal(back["model_state"]["w"], torch.ones(2))
 
@@ -92,6 +92,132 @@ def test_foreign_checkpoint_says_how_to_regenerate(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a zip or a pickle")
     with pytest.raises(CheckpointError, match=r"cannot read model checkpoint.*regenerate"):
         load_checkpoint(tmp_path / "junk.pt")
+
+
+def tiny_network():
+    """A TriTexNet of 2 feature channels and 4 everywhere else."""
+    from tritex.model import ModelConfig, TriTexNet
+    from tritex.triplane import pe_channels
+
+    return TriTexNet(ModelConfig(in_channels=4 + pe_channels(4), channels=4, out_channels=4, unet_channels=(4, 4), groups=2,
+                                 mlp_hidden=4))
+
+
+def tiny_checkpoint(path: Path, **changes) -> Path:
+    """A whole, valid checkpoint of a tiny network (128 KB), with `changes` laid over its top-level keys."""
+    import numpy as np
+
+    net = tiny_network()
+    ckpt = {"format": CHECKPOINT_FORMAT, "preset": "cpu", "train_config": {"resolution": 16, "pe_frequencies": 4},
+            "model_config": net.cfg.to_dict(), "model_state": net.state_dict(),
+            "pca": {"mean": np.zeros(3), "components": np.eye(2, 3), "explained_variance": np.ones(2), "whiten": False},
+            "nn": _nn_reference(),
+            "features": {"backend": "geometric", "config_hash": "0123456789abcdef"}}
+    torch.save({k: v for k, v in (ckpt | changes).items() if v is not None}, path)
+    return path
+
+
+def list_bomb(levels: int = 40):
+    """A list that names one list twice, `levels` deep: 2**levels strings once expanded, a few hundred bytes pickled."""
+    value = "geometric"
+    for _ in range(levels):
+        value = [value, value]
+    return value
+
+
+def deflated(path: Path, extra_mb: int = 16) -> Path:
+    """The archive at `path` rewritten with every record deflated, plus one of `extra_mb` MB of zeros (KBs compressed)."""
+    import zipfile
+
+    records = {}
+    with zipfile.ZipFile(path) as archive:
+        for record in archive.infolist():
+            records[record.filename] = archive.read(record)
+    prefix = next(iter(records)).split("/", 1)[0]
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in records.items():
+            archive.writestr(name, data)
+        archive.writestr(f"{prefix}/data/9999", bytes(extra_mb << 20))
+    return path
+
+
+def _state_with(change):
+    """The tiny network's state with `change` applied to its first tensor."""
+    state = {k: v.clone() for k, v in tiny_network().state_dict().items()}
+    first = next(iter(state))
+    state[first] = change(state[first])
+    return state
+
+
+def _nn_reference(**changes) -> dict:
+    import numpy as np
+
+    reference = {"features": np.zeros((5, 2), np.float32), "colors": np.zeros((5, 3), np.float32),
+                 "points": np.zeros((5, 3), np.float32), "samples": 0, "seed": 0}
+    return reference | changes
+
+
+HOSTILE_CHECKPOINTS = {
+    "list bomb": (lambda p: torch.save({"format": CHECKPOINT_FORMAT, "features": {"backend": list_bomb()}}, p) or p,
+                  "shared references stand for more than 1,000,000 values"),
+    "zip bomb": (lambda p: deflated(tiny_checkpoint(p)), "is compressed"),
+    "truncated": (lambda p: p.write_bytes(tiny_checkpoint(p).read_bytes()[:50_000]) and p, "cannot read model checkpoint (not a torch file)"),
+    "512 channels": (lambda p: tiny_checkpoint(p, model_config={"in_channels": 20, "channels": 512, "unet_channels": [512, 1024],
+                                                                "groups": 8, "mlp_hidden": 512}),
+                     "model_state does not fit its model_config"),
+    "no model_config": (lambda p: tiny_checkpoint(p, model_config=None), "'model_config' is a required property"),
+    "no model_state": (lambda p: tiny_checkpoint(p, model_state=None), "'model_state' is a required property"),
+    "no pca": (lambda p: tiny_checkpoint(p, pca=None), "'pca' is a required property"),
+    "pca of the wrong type": (lambda p: tiny_checkpoint(p, pca={"mean": "x", "components": 1, "explained_variance": []}),
+                              "key 'pca.components': 1 is not of type 'ndarray'"),
+    "model_config of the wrong type": (lambda p: tiny_checkpoint(p, model_config={"in_channels": "20"}),
+                                       "key 'model_config.in_channels': '20' is not of type 'integer'"),
+    "state shapes": (lambda p: tiny_checkpoint(p, model_state=_state_with(lambda t: torch.zeros(3))), "is torch.float32 (3,)"),
+    "NaN weights": (lambda p: tiny_checkpoint(p, model_state=_state_with(lambda t: t.fill_(float("nan")))),
+                    "holds NaN or infinite weights"),
+    "nn reference asking for samples": (lambda p: tiny_checkpoint(p, nn=_nn_reference(samples=10**12)),
+                                        "nn: 1,000,000,000,000 samples, but it holds 5"),
+    "huge triplane": (lambda p: tiny_checkpoint(p, train_config={"resolution": 100_000, "pe_frequencies": 4}),
+                      "key 'train_config.resolution': 100000 is greater than the maximum of 1024"),
+}
+
+
+def test_the_checkpoint_schema_knows_every_model_key_and_the_configs_largest_triplane():
+    """A key ModelConfig gains must reach the schema (else new checkpoints are refused), and the
+    config may not train a triplane that transfer then refuses."""
+    import dataclasses
+
+    from tritex.checkpoint import CHECKPOINT_SCHEMA, MAX_RESOLUTION
+    from tritex.config import SCHEMA_PATH
+    from tritex.model import ModelConfig
+
+    keys = set(CHECKPOINT_SCHEMA["properties"]["model_config"]["properties"])
+    assert keys == {f.name for f in dataclasses.fields(ModelConfig)}
+    config_schema = yaml.safe_load(SCHEMA_PATH.read_text())
+    assert config_schema["properties"]["triplane"]["properties"]["resolution"]["maximum"] == MAX_RESOLUTION
+
+
+def test_a_tiny_checkpoint_loads():
+    """The control for the hostile ones below: the same generator, unchanged, gives a model."""
+    import tempfile
+
+    from tritex.transfer import load_model
+
+    with tempfile.TemporaryDirectory() as tmp:
+        model = load_model(tiny_checkpoint(Path(tmp) / "tiny.pt"), "cpu")
+    assert model.pca.dims == 2 and model.resolution == 16
+
+
+@pytest.mark.parametrize("name", HOSTILE_CHECKPOINTS)
+def test_a_hostile_checkpoint_is_one_line_before_anything_is_built(tmp_path, capsys, name):
+    make, needle = HOSTILE_CHECKPOINTS[name]
+    ckpt = make(tmp_path / "model.pt")
+    before = ckpt.read_bytes()
+    code, err = run_cli(capsys, "transfer", ckpt, DEMO / "fish" / "shark.glb", tmp_path / "out.glb")
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith(f"tritex transfer: error: {ckpt}: ") and needle in err and "tritex train" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.pt"]
+    assert ckpt.read_bytes() == before
 
 
 # ---------------------------------------------------------------------------------------------

@@ -194,18 +194,23 @@ def _train(p):
     p.add_argument("--transforms", nargs="*", default=[], help="augmentation JSONs of the variants, in the same order")
     p.add_argument("--normalization", help="the source's normalization JSON (stored in the checkpoint)")
     p.add_argument("--preset", default=DEFAULT_PRESET, choices=list(PRESETS), help=f"(default {DEFAULT_PRESET})")
-    p.add_argument("--settings", default="{}", help="JSON of config sections overriding the preset (train, model, triplane, features, seed)")
+    p.add_argument("--settings", action="append", default=[],
+                   help="JSON of config sections overriding the preset (train, model, triplane, features, seed); "
+                        "repeatable, later ones laid over earlier ones")
     p.add_argument("--steps", type=int, help=f"override train.steps (default: the preset's, {CPU.train.steps} for cpu)")
     p.add_argument("--no-mse", action="store_true", help="ablation: drop the MSE term")
     p.add_argument("--no-appearance", action="store_true", help="ablation: drop L_app")
     p.add_argument("--no-augment", action="store_true", help="ablation: no train-time augmentation")
 
     def run(a):
-        from .config import resolve
+        from .config import deep_merge, resolve
         from .threads import apply_torch
         from .train import TrainConfig, train
 
-        overrides = _settings(a.settings)
+
+        overrides = {}
+        for text in a.settings:
+            overrides = deep_merge(overrides, _settings(text))
         resolved = resolve({"preset": a.preset, **overrides})
         cfg = TrainConfig.from_sections(resolved)
         if a.steps is not None:
@@ -483,7 +488,8 @@ def _evaluate_pair(p):
     p.add_argument("out", help="output JSON")
     p.add_argument("--frame", help="the target's normalization JSON")
     p.add_argument("--gt", help="textured ground truth of the target, in its original frame")
-    p.add_argument("--label", nargs=4, metavar=("CATEGORY", "SOURCE", "TARGET", "METHOD"), required=True)
+    p.add_argument("--label", nargs=4, metavar=("CATEGORY", "SOURCE", "TARGET", "METHOD"), required=True,
+                   help="the pair as the config names it; SOURCE and METHOD must match the result's own record")
     p.add_argument("--size", type=int, default=EVAL.size, help=f"render size (evaluation.size, default {EVAL.size})")
     p.add_argument("--inception", default=EVAL.inception_weights, help="InceptionV3 weights file for SIFID (evaluation.inception_weights)")
     p.add_argument("--clip", default=EVAL.clip_weights, help="local CLIP model directory (evaluation.clip_weights)")
@@ -493,9 +499,11 @@ def _evaluate_pair(p):
         from .evaluate import evaluate_pair
         from .atomic import write_json_atomic
         from .device import pick_device
+        from .provenance import check_transfer
 
+        category, source, target, expected = a.label
+        method = check_transfer(a.result, expected, source)["method"]
         row = evaluate_pair(a.source, a.result, a.frame, a.gt, a.size, a.inception, a.clip, str(pick_device(a.device)))
-        category, source, target, method = a.label
         write_json_atomic(a.out, {"category": category, "source": source, "target": target, "method": method} | row)
         print(f"{category}/{source} -> {target}: " + ", ".join(f"{k}={v:.4g}" for k, v in row.items()))
 
@@ -574,7 +582,7 @@ def main(argv=None) -> int:
 
     import warnings
 
-    from .errors import CheckpointError, ConfigError, MeshError, WriteError
+    from .errors import CheckpointError, ConfigError, MeshError, WriteError, one_line
 
     try:
         with warnings.catch_warnings():
@@ -589,7 +597,7 @@ def main(argv=None) -> int:
         print(f"tritex {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except (OSError, ValueError, RuntimeError) as exc:
-        message = " ".join(str(exc).split())  # one line, whatever the library put in it
+        message = one_line(" ".join(str(exc).split()))  # one short line, whatever the library put in it
         print(f"tritex {args.command}: error: {type(exc).__name__}: {message}", file=sys.stderr)
         return 1
     return 0

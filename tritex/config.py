@@ -11,7 +11,8 @@ import fnmatch
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ConfigError
+from .errors import ConfigError, schema_message, short_repr
+from .expansion import expanded_values
 from .gltf_header import glob_matches_a_node, mesh_node_names, read_header
 from .objaverse import is_objaverse, objaverse_uid, resolve_asset_path
 from .settings import DEFAULT_PRESET, DEFAULT_SEED, SECTIONS, as_dict
@@ -55,8 +56,8 @@ def validate(config: dict, config_name: str = "config.yaml", schema_path: Path =
             f"{config_name}: unknown key {', '.join(repr(e) for e in extra)}{where} (known keys: {', '.join(known)})"
         )
     if "propertyNames" in err.schema_path:
-        raise ConfigError(f"{config_name}: key '{key}': name {err.instance!r} is not allowed (names are {NAME_RULE})")
-    raise ConfigError(f"{config_name}: key '{key}': {err.message}")
+        raise ConfigError(f"{config_name}: key '{key}': name {short_repr(err.instance)} is not allowed (names are {NAME_RULE})")
+    raise ConfigError(f"{config_name}: key '{key}': {schema_message(err)}")
 
 
 def deep_merge(base: dict, override: dict) -> dict:
@@ -187,11 +188,17 @@ def match_assignment(node_name: str, rules) -> tuple[str, str] | None:
     return None
 
 
-def _unique_keys_loader():
+# Values a config may hold once its YAML aliases are expanded: an anchor that names another alias,
+# nested a few times, is a file of a few lines that stands for billions of values, and validation,
+# copying and error messages all see the expanded document (`tritex.expansion`).
+MAX_CONFIG_VALUES = 1_000_000
+
+
+def _config_loader():
     """A SafeLoader that refuses a key twice in one mapping (plain YAML keeps the last silently)."""
     import yaml
 
-    class UniqueKeyLoader(yaml.SafeLoader):
+    class ConfigLoader(yaml.SafeLoader):
         def construct_mapping(self, node, deep=False):
             seen = set()
             for key_node, _ in node.value:
@@ -203,7 +210,7 @@ def _unique_keys_loader():
                 seen.add(key)
             return super().construct_mapping(node, deep)
 
-    return UniqueKeyLoader
+    return ConfigLoader
 
 
 class _DuplicateKey(Exception):
@@ -212,18 +219,23 @@ class _DuplicateKey(Exception):
 
 
 def load_yaml(path) -> dict:
-    """A YAML file as a mapping; a missing file, bad YAML or a duplicate key is a one-line ConfigError."""
+    """A YAML file as a mapping; a missing file, bad YAML, a duplicate key or an alias bomb is a one-line ConfigError."""
     import yaml
 
     path = Path(path)
     try:
-        data = yaml.load(path.read_text(), Loader=_unique_keys_loader())
+        data = yaml.load(path.read_text(), Loader=_config_loader())
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
     except _DuplicateKey as exc:
         raise ConfigError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid YAML (nested too deeply to read)") from None
+    if expanded_values(data, MAX_CONFIG_VALUES) > MAX_CONFIG_VALUES:  # aliases are shared objects until expanded
+        raise ConfigError(f"{path}: its YAML aliases expand to more than {MAX_CONFIG_VALUES:,} values, or nest too deep "
+                          "(an alias bomb?); write the values out instead of nesting aliases")
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     return data

@@ -9,8 +9,15 @@ import os
 import warnings
 
 
+# The most characters of a problem a message shows: whatever a file holds, its error stays one short line.
+MESSAGE_LIMIT = 500
+
+
 class ConfigError(ValueError):
-    """A config problem, reported before any job runs."""
+    """A config problem, reported before any job runs: one line of bounded length."""
+
+    def __init__(self, message: str):
+        super().__init__(one_line(str(message), 2 * MESSAGE_LIMIT))
 
 
 class InputError(ValueError):
@@ -21,8 +28,8 @@ class InputError(ValueError):
             self.path = os.fsdecode(path)
         except TypeError:
             self.path = str(path)
-        self.problem = problem
-        super().__init__(f"{display_path(path)}: {printable(str(problem))}")
+        self.problem = one_line(str(problem))
+        super().__init__(f"{display_path(path)}: {self.problem}")
 
 
 class MeshError(InputError):
@@ -61,6 +68,29 @@ def printable(text: str) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
+def one_line(text: str, limit: int = MESSAGE_LIMIT) -> str:
+    """`text` as one printable line of at most `limit` characters before escaping (the rest cut, and counted)."""
+    if len(text) > limit:
+        text = f"{text[:limit]}... ({len(text) - limit:,} more characters)"
+    return printable(text)
+
+
+def short_repr(value, limit: int = 80) -> str:
+    """repr(value) when short, else what it is: a message quotes a value, never pages of it."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    size = f" of {len(value):,} items" if isinstance(value, (list, tuple, dict)) else f" of {len(text):,} characters"
+    return f"a {type(value).__name__}{size}"
+
+
+def schema_message(err) -> str:
+    """A jsonschema ValidationError's message, which starts with the whole offending value, unless that value is long."""
+    if len(err.message) <= 200:
+        return err.message
+    return f"{short_repr(err.instance)} does not satisfy {err.validator}: {short_repr(err.validator_value)}"
+
+
 def warn_mesh(path, problem: str) -> None:
     """A MeshWarning naming `path` (attributed to the caller's caller)."""
-    warnings.warn(MeshWarning(f"{display_path(path)}: {printable(problem)}"), stacklevel=3)
+    warnings.warn(MeshWarning(f"{display_path(path)}: {one_line(problem)}"), stacklevel=3)

@@ -127,6 +127,32 @@ def instanced_faces(header: dict) -> int:
     return total
 
 
+def _count(header: dict, index) -> int:
+    accessors = _entries(header, "accessors")
+    if not isinstance(index, int) or not 0 <= index < len(accessors) or not isinstance(accessors[index], dict):
+        return 0
+    count = accessors[index].get("count", 0)
+    return count if isinstance(count, int) and count > 0 else 0
+
+
+def primitive_counts(header: dict) -> tuple[int, int]:
+    """(vertices, indices) of every primitive of every mesh, each mesh once, shown by the scene or not.
+
+    A primitive's vertices are its largest attribute (morph targets included); a loader builds
+    them all, with or without data behind the accessors (sparse or bufferless ones are zeros).
+    """
+    vertices = indices = 0
+    for mesh in _entries(header, "meshes"):
+        prims = mesh.get("primitives", []) if isinstance(mesh, dict) else []
+        for prim in prims if isinstance(prims, list) else []:
+            if not isinstance(prim, dict):
+                continue
+            sets = [prim.get("attributes")] + (prim.get("targets") if isinstance(prim.get("targets"), list) else [])
+            vertices += max([_count(header, a) for s in sets if isinstance(s, dict) for a in s.values()] or [0])
+            indices += _count(header, prim.get("indices"))
+    return vertices, indices
+
+
 def base_colour_images(header: dict) -> set:
     """Indices of the images that the materials used by meshes take as base colour."""
     try:

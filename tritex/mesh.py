@@ -6,18 +6,19 @@ changes the frame writes its matrix beside its output, so results map back to th
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import json_bytes, write_files_together
+from .atomic import json_bytes, write_bytes_atomic, write_files_together
 from .errors import MeshError
 from .meshdata import Mesh
 from .mesh_io import glb_bytes, load_mesh, save_glb
+from .provenance import make_record, stamped
 from .settings import CPU, DEFAULT_SEED, Limits
 from .simplify import clean, simplify
 
@@ -105,20 +106,22 @@ def normalize_file(
 ) -> NormalizeResult:
     result = normalize(src, rotation_deg, require_appearance, limits)
     record = transform_record(result.transform, source=os.fsdecode(src), rotation_deg=list(map(float, rotation_deg)))
-    write_files_together([(out_glb, glb_bytes(result.mesh)), (out_json, json_bytes(record))])
+    settings = {"rotation_deg": record["rotation_deg"], "require_appearance": require_appearance,
+                "limits": dataclasses.asdict(limits or Limits())}
+    glb = glb_bytes(result.mesh, make_record("normalize", Path(os.fsdecode(src)).name, settings))
+    write_files_together([(out_glb, glb), (out_json, json_bytes(record))])
     return result
 
 
 def simplify_file(src, out_glb, max_faces: int) -> Mesh:
+    """`src` decimated to `max_faces`; a mesh already under the budget keeps its bytes, but for its record."""
     mesh = load_mesh(src)
-    if len(mesh.faces) <= max_faces:
-        Path(out_glb).parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(out_glb).with_name(f".{Path(out_glb).name}.copy")
-        shutil.copyfile(src, tmp)
-        tmp.replace(out_glb)
+    record = make_record("simplify", Path(src).name, {"faces": max_faces})
+    if len(mesh.faces) <= max_faces and Path(src).suffix.lower() == ".glb":
+        write_bytes_atomic(out_glb, stamped(Path(src).read_bytes(), record))
         return mesh
-    out = simplify(mesh, max_faces)
-    save_glb(out, out_glb)
+    out = simplify(mesh, max_faces) if len(mesh.faces) > max_faces else mesh
+    save_glb(out, out_glb, record)
     return out
 
 
@@ -152,5 +155,6 @@ def augment_file(src, out_glb, out_json, index: int, cfg: AugmentConfig) -> Mesh
     t = augmentation_transform(index, cfg)
     out = transformed(mesh, t)
     record = {"index": index, "seed": cfg.seed, "transform": t.tolist(), "source": str(src)}
-    write_files_together([(out_glb, glb_bytes(out)), (out_json, json_bytes(record))])
+    glb = glb_bytes(out, make_record("augment", Path(src).name, {"index": index, **dataclasses.asdict(cfg)}))
+    write_files_together([(out_glb, glb), (out_json, json_bytes(record))])
     return out

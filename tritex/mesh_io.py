@@ -19,6 +19,7 @@ from .safe_load import Loaded, load_trimesh
 from .settings import Limits
 from .simplify import simplify
 from .gltf_header import base_colour_images
+from .provenance import stamped
 
 
 def load_trimesh_scene(path, limits: Limits | None = None):
@@ -280,10 +281,14 @@ def mesh_factor(mat: Material) -> np.ndarray:
     return np.asarray(mat.factor, np.float32).reshape(1, 4)
 
 
-def glb_bytes(mesh: Mesh) -> bytes:
-    return to_trimesh_scene(mesh).export(file_type="glb")
+def glb_bytes(mesh: Mesh, record: dict | None = None) -> bytes:
+    """`mesh` as GLB, with its provenance `record` (`tritex.provenance.make_record`) in `asset.extras`.
+
+    Every stage passes one; only test and benchmark fixtures go without."""
+    glb = to_trimesh_scene(mesh).export(file_type="glb")
+    return glb if record is None else stamped(glb, record)
 
 
-def save_glb(mesh: Mesh, path) -> None:
-    """Write `mesh` as GLB atomically."""
-    write_bytes_atomic(path, glb_bytes(mesh))
+def save_glb(mesh: Mesh, path, record: dict | None = None) -> None:
+    """Write `mesh` as GLB atomically, with its provenance `record`."""
+    write_bytes_atomic(path, glb_bytes(mesh, record))

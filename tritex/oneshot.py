@@ -7,14 +7,16 @@ Only that config counts: a config.yaml or Snakemake profile lying around is not 
 
 from __future__ import annotations
 
+import filecmp
 import os
 import re
 import shutil
 from pathlib import Path
 
 from .atomic import atomic_path
-from .errors import ConfigError, MeshError
+from .errors import ConfigError, MeshError, display_path
 from .progress import Follower
+from .provenance import check_transfer
 from .settings import DEFAULT_PRESET
 from .snakemake_runner import SNAKEFILE, snakemake_command
 from .supervise import exclusive_use, failure_message, run_workflow, unlock_if_stale
@@ -45,15 +47,55 @@ def oneshot_config(source: Path, targets: list[Path], method: str, preset: str) 
     }
 
 
+def check_inputs_are_not_outputs(inputs: list[tuple[str, Path]], outputs: dict[Path, Path], out_dir: Path) -> None:
+    """Refuse a run whose result would replace one of its own inputs (`inputs`: (option, file) pairs;
+    `outputs`: DIR/<stem>.glb -> the target it is for), or whose input lies where the workflow writes."""
+    work = [os.path.realpath(out_dir / "results"), os.path.realpath(out_dir / ".snakemake")]
+    for option, path in inputs:
+        real = os.path.realpath(path)
+        if any(os.path.commonpath([real, w]) == w for w in work):
+            raise ConfigError(f"{display_path(path)}: an input of this run ({option}) lies in {display_path(out_dir)}'s "
+                              "results, which the run writes; copy it elsewhere or choose another --out")
+        for final, target in outputs.items():
+            if final.exists() and os.path.samefile(final, path):
+                raise ConfigError(f"{display_path(final)}: is an input of this run ({option}), and the result for --target "
+                                  f"{display_path(target)} would replace it; choose another --out or rename the file")
+
+
+def check_no_foreign_files(outputs: dict[Path, Path]) -> None:
+    """Refuse to replace a DIR/<stem>.glb that is not this folder's earlier result: one tritex run copied
+    from its cached transfer (`outputs`: DIR/<stem>.glb -> that cached file) and nobody changed since."""
+    for final, cached in outputs.items():
+        if not os.path.lexists(final):
+            continue
+        if final.is_symlink() or not final.is_file() or not (cached.is_file() and filecmp.cmp(final, cached, shallow=False)):
+            raise ConfigError(f"{display_path(final)}: already exists and is not the result of an earlier tritex run here; "
+                              "a result would replace it, so move it away or choose another --out")
+
+
+def check_targets_mappable(targets: list[Path], resolved: dict) -> None:
+    """When the run fits correspondences (fmap, or aligning network and nn), refuse a target no map can be
+    fitted on now, not after minutes of preparing it (`tritex.correspond.check_mappable_file`)."""
+    section = resolved["transfer"]
+    methods = {section["method"], *section["compare"]}
+    if "fmap" in methods or (section["align"] == "auto" and methods & {"network", "nn"}):
+        from .correspond import check_mappable_file
+        from .settings import Limits
+
+        for target in targets:
+            check_mappable_file(target, Limits(**resolved["limits"]))
+
+
 def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAULT_PRESET, cores: int = 2, extra_args=(),
         overrides: dict | None = None) -> list[Path]:
-    """Write DIR/tritex-run.yaml, validate it, and run the workflow in DIR on that config alone.
+    """Check everything, take DIR's lock, then write DIR/tritex-run.yaml and run the workflow in DIR on that config alone.
 
+    Nothing is created before the config is valid and no result can replace an input
+    (`check_inputs_are_not_outputs`), nothing is written in DIR before its lock is held, and no file
+    there is replaced that is not an earlier result of this folder's (`check_no_foreign_files`).
     Paths are made absolute but links are kept, so a link's name (and extension) is what counts.
     """
-    import yaml
-
-    from .config import asset_table, resolve, validate
+    from .config import asset_table, deep_merge, resolve, validate
 
     source = Path(os.path.abspath(source))
     targets = [Path(os.path.abspath(t)) for t in targets]
@@ -61,35 +103,47 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
         if not p.is_file():
             raise MeshError(p, "file not found")
     out_dir = Path(os.path.abspath(out_dir))
-    out_dir.mkdir(parents=True, exist_ok=True)
     if not SNAKEFILE.is_file():
         raise ConfigError(f"{SNAKEFILE}: the workflow is not next to the package; run tritex from its repository checkout")
     config = oneshot_config(source, targets, method, preset)
-    for key, value in (overrides or {}).items():
+    for key in overrides or {}:
         if key in ("categories", "preset"):
             raise ConfigError(f"--settings may not set {key!r}; use --source/--target/--preset")
-        config[key] = value
+    config = deep_merge(config, overrides or {})  # key by key: a `transfer` section keeps --method
     config_path = out_dir / "tritex-run.yaml"
     validate(config, config_name=f"{config_path.name} (from --source, --target and --settings)")
     asset_table(resolve(config))
-    with atomic_path(config_path) as tmp:
-        tmp.write_text(yaml.safe_dump(config, sort_keys=False))
     src_name = next(iter(config["categories"][CATEGORY]["sources"]))
-    wanted = {n: out_dir / "results" / "transfer" / CATEGORY / src_name / f"{n}.glb" for n in config["categories"][CATEGORY]["targets"]}
+    chosen = config["categories"][CATEGORY]["targets"]
+    wanted = {n: out_dir / "results" / "transfer" / CATEGORY / src_name / f"{n}.glb" for n in chosen}
+    finals = {n: out_dir / f"{Path(chosen[n]).stem}.glb" for n in chosen}
+    check_inputs_are_not_outputs([("--source", source)] + [("--target", t) for t in targets],
+                                 {finals[n]: Path(chosen[n]) for n in chosen}, out_dir)
+    check_targets_mappable(targets, resolve(config))
+    replaced = {finals[n]: wanted[n] for n in chosen}
+    check_no_foreign_files(replaced)  # before anything is created, and again once the folder is ours
+    out_dir.mkdir(parents=True, exist_ok=True)
     base = snakemake_command(out_dir, "--configfile", config_path, "--profile", "none", "--workflow-profile", "none")
-    targets = [str(p.relative_to(out_dir)) for p in wanted.values()]
     with exclusive_use(out_dir) as lock:
+        check_no_foreign_files(replaced)
+        write_config(config_path, config)
         follower = Follower(out_dir / "results" / "logs" / "tritex-run.log")  # only once the folder is ours
         unlock_if_stale(out_dir, base)
-        code = run_workflow([*base, "--cores", str(cores), "--rerun-incomplete", "--printshellcmds", *extra_args, *targets], lock,
-                            follower.feed)
-    follower.finish(code)
-    if code != 0:
-        raise RuntimeError(failure_message(out_dir, code))
-    written = []
-    for name, result in wanted.items():
-        final = out_dir / f"{Path(config['categories'][CATEGORY]['targets'][name]).stem}.glb"
-        with atomic_path(final) as tmp:
-            shutil.copyfile(result, tmp)
-        written.append(final)
-    return written
+        code = run_workflow([*base, "--cores", str(cores), "--rerun-incomplete", "--printshellcmds", *extra_args,
+                             *(str(p.relative_to(out_dir)) for p in wanted.values())], lock, follower.feed)
+        follower.finish(code)
+        if code != 0:
+            raise RuntimeError(failure_message(out_dir, code))
+        method = resolve(config)["transfer"]["method"]
+        for name, result in wanted.items():
+            check_transfer(result, method, src_name)
+            with atomic_path(finals[name]) as tmp:
+                shutil.copyfile(result, tmp)
+    return list(finals.values())
+
+
+def write_config(path: Path, config: dict) -> None:
+    import yaml
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(yaml.safe_dump(config, sort_keys=False))

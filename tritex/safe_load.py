@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import MeshError, printable, warn_mesh
-from .gltf_header import HeaderError, base_colour_images, dangling_textures, image_sizes, instanced_faces
+from .gltf_header import HeaderError, base_colour_images, dangling_textures, image_sizes, instanced_faces, primitive_counts
 from .settings import Limits  # the `limits` section of the settings tree is the runtime class too
 
 SUPPORTED_SUFFIXES = (".glb", ".gltf", ".obj", ".ply", ".off")
@@ -112,7 +112,11 @@ _COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 
 
 
 def _split_glb(path, data: bytes) -> list[tuple[int, memoryview]]:
-    """The chunks of a GLB container (views, not copies), refusing wrong magic, versions and truncation by name."""
+    """The chunks of a GLB container (views, not copies), refusing wrong magic, versions and truncation by name.
+
+    The header's total length must be the file's: trimesh reads every chunk to the end of the file,
+    so bytes past a shorter declared length would reach it without passing any cap.
+    """
     if data[:4] != _GLB_MAGIC:
         # Through a link the bytes are another file's content: name the problem, not what it holds.
         found = "the file it links to does not start with" if os.path.islink(path) else f"magic bytes {data[:4]!r}, expected"
@@ -124,6 +128,9 @@ def _split_glb(path, data: bytes) -> list[tuple[int, memoryview]]:
         raise MeshError(path, f"cannot read mesh: GLB version {version}; only glTF 2.0 is supported")
     if length > len(data):
         raise MeshError(path, f"cannot read mesh: truncated GLB: its header declares {length:,} bytes, the file has {len(data):,}")
+    if length < len(data):
+        raise MeshError(path, f"cannot read mesh: its GLB header declares {length:,} bytes, but the file has {len(data):,}: "
+                              "the bytes past the declared end would be read unchecked")
     chunks, offset, view = [], 12, memoryview(data)
     while offset + 8 <= length:
         size, kind = struct.unpack_from("<II", data, offset)
@@ -162,27 +169,85 @@ def _parse_gltf_json(path, raw: bytes, limits: Limits) -> tuple[dict, bytes]:
     return header, raw
 
 
+_COMPONENT_BYTES = {5120: 1, 5121: 1, 5122: 2, 5123: 2, 5125: 4, 5126: 4}
+
+
 def _check_accessors(path, header: dict, limits: Limits) -> None:
-    """Refuse accessors with nonsense counts; a bufferless one would allocate its count in zeros."""
+    """Refuse accessors with nonsense counts, and more accessor data than a file of the size cap holds.
+
+    trimesh decodes every accessor, used or not; one without a bufferView, or a sparse one, is
+    allocated at its full count in zeros however few bytes the file spends on it, so the counts
+    are what costs, summed over all of them.
+    """
     accessors = header.get("accessors", [])
+    total = 0
     for i, acc in enumerate(accessors if isinstance(accessors, list) else []):
         if not isinstance(acc, dict):
             continue
         count = acc.get("count", 0)
         if isinstance(count, bool) or not isinstance(count, int) or count < 0:
             raise MeshError(path, f"cannot read mesh: glTF accessor {i} has an invalid count {count!r}")
-        if "bufferView" not in acc and count * _COMPONENTS.get(acc.get("type"), 16) * 4 > limits.max_file_bytes:
+        sparse = acc.get("sparse")
+        if sparse is not None and not (isinstance(sparse, dict) and _int(sparse.get("count")) is not None and 0 < sparse["count"] <= count):
+            raise MeshError(path, f"cannot read mesh: glTF accessor {i} has an invalid sparse count (it must be 1..{count:,})")
+        size = count * _COMPONENTS.get(acc.get("type"), 16) * _COMPONENT_BYTES.get(acc.get("componentType"), 4)
+        if "bufferView" not in acc and size > limits.max_file_bytes:
             raise MeshError(path, f"cannot read mesh: glTF accessor {i} declares {count:,} elements with no data behind them")
+        total += size
+    if total > limits.max_file_bytes:
+        raise MeshError(path, f"cannot read mesh: its glTF accessors declare {total / 2**20:,.0f} MB of data, over the cap of "
+                              f"{limits.max_file_mb:g} MB (limits.max_file_mb)")
 
 
 def _int(value) -> int | None:
     return value if isinstance(value, int) and not isinstance(value, bool) else None
 
 
-def _check_buffer_views(path, header: dict, buffer_sizes: dict) -> None:
-    """Refuse buffer views that name no buffer or lie outside it; `buffer_sizes` has the bytes each holds."""
-    buffers = header.get("buffers") if isinstance(header.get("buffers"), list) else []
-    views = header.get("bufferViews") if isinstance(header.get("bufferViews"), list) else []
+def _list(header: dict, key: str) -> list:
+    value = header.get(key)
+    return value if isinstance(value, list) else []
+
+
+def _uri_content(uri: str, resolver: "SafeResolver"):
+    """What trimesh reads for a URI: decoded bytes when it holds base64 data, else a file beside the asset
+    (its real path); None where it cannot be read."""
+    import base64
+    import binascii
+
+    index = uri.find("base64,")
+    if index >= 0:
+        try:
+            return base64.b64decode(uri[index + 7 :])
+        except (binascii.Error, ValueError):
+            return None
+    return resolver._locate(uri)[0]
+
+
+def _buffer_contents(header: dict, resolver: "SafeResolver", bin_chunks: list) -> list:
+    """Each glTF buffer's content, in the order trimesh assigns them: a URI's (`_uri_content`),
+    else the GLB's next BIN chunk; None where there is none."""
+    chunks = iter(bin_chunks)
+    out = []
+    for buffer in _list(header, "buffers"):
+        uri = buffer.get("uri") if isinstance(buffer, dict) else None
+        out.append(_uri_content(uri, resolver) if isinstance(uri, str) else next(chunks, None))
+    return out
+
+
+def _content_size(content) -> int | None:
+    if content is None:
+        return None
+    return os.path.getsize(content) if isinstance(content, str) else len(content)
+
+
+def _check_buffer_views(path, header: dict, contents: list) -> None:
+    """Refuse buffer views that name no buffer or lie outside what it holds, and accessors that run past
+    their view: trimesh would fail on them with a bare AssertionError, or read what is not there.
+
+    `contents` (`_buffer_contents`) gives each buffer's real size; where it is unknown the declared
+    byteLength counts.
+    """
+    buffers, views = _list(header, "buffers"), _list(header, "bufferViews")
     for i, view in enumerate(views):
         if not isinstance(view, dict):
             raise MeshError(path, f"cannot read mesh: glTF bufferView {i} is not an object")
@@ -192,26 +257,45 @@ def _check_buffer_views(path, header: dict, buffer_sizes: dict) -> None:
         if offset is None or length is None or offset < 0 or length < 0:
             raise MeshError(path, f"cannot read mesh: glTF bufferView {i} has an invalid byteOffset {view.get('byteOffset')!r} or byteLength {view.get('byteLength')!r}")
         declared = buffers[buffer].get("byteLength") if isinstance(buffers[buffer], dict) else None
-        size = buffer_sizes.get(buffer, _int(declared))
+        size = _content_size(contents[buffer]) if buffer < len(contents) else None
+        size = _int(declared) if size is None else size
         if size is not None and offset + length > size:
             raise MeshError(path, f"cannot read mesh: glTF bufferView {i} (bytes {offset:,}..{offset + length:,}) lies outside buffer {buffer} of {size:,} bytes")
+    for i, acc in enumerate(_list(header, "accessors")):
+        index = _int(acc.get("bufferView")) if isinstance(acc, dict) else None
+        if index is None or not 0 <= index < len(views) or not acc.get("count"):
+            continue
+        item = _COMPONENTS.get(acc.get("type"), 16) * _COMPONENT_BYTES.get(acc.get("componentType"), 4)
+        stride, offset = _int(views[index].get("byteStride", item)), _int(acc.get("byteOffset", 0))
+        if stride is None or stride <= 0 or offset is None or offset < 0:
+            raise MeshError(path, f"cannot read mesh: glTF accessor {i} has an invalid byteOffset or its bufferView {index} an invalid byteStride")
+        end = offset + (acc["count"] - 1) * stride + item
+        if end > views[index]["byteLength"]:
+            raise MeshError(path, f"cannot read mesh: glTF accessor {i} needs {end:,} bytes of bufferView {index}, "
+                                  f"which holds {views[index]['byteLength']:,}")
 
 
 def _check_costs(path, header: dict, limits: Limits, image_head, merging: bool) -> None:
-    """The caps a small file could dodge until decoding: faces after instancing, image count, texture pixels.
+    """The caps a small file could dodge until decoding: faces after instancing, vertices and indices of every
+    primitive, image count, texture pixels.
 
     Header only: node and accessor counts, and each base colour image's size from its own header.
+    trimesh builds every mesh of the file, shown or not, so their vertices and indices are summed
+    over all of them, against three per face of the cap.
     """
     try:
         faces = instanced_faces(header)
     except HeaderError as exc:
         raise MeshError(path, f"cannot read mesh: {exc}") from None
     cap, key = limits.max_instanced_faces, "limits.max_instanced_faces"
-    if limits.on_exceed == "refuse" and limits.max_faces < cap:
+    if merging and limits.on_exceed == "refuse" and limits.max_faces < cap:
         cap, key = limits.max_faces, "limits.max_faces"
     if merging and faces > cap:
         raise MeshError(path, f"has {faces:,} faces once its instances are expanded, over the cap of {cap:,} ({key})")
-    images = header.get("images") if isinstance(header.get("images"), list) else []
+    for what, count in zip(("vertices", "indices"), primitive_counts(header)):
+        if count > 3 * cap:
+            raise MeshError(path, f"its meshes declare {count:,} {what}, over the {3 * cap:,} that {cap:,} faces can use ({key})")
+    images = _list(header, "images")
     if len(images) > limits.max_images:
         raise MeshError(path, f"has {len(images):,} images, over the cap of {limits.max_images:,} (limits.max_images)")
     side = limits.max_texture_size  # a bigger image is refused or downsampled to this before it is kept
@@ -225,36 +309,29 @@ def _check_costs(path, header: dict, limits: Limits, image_head, merging: bool) 
 _IMAGE_HEAD = 1 << 20  # enough of an image to read its size, however much metadata comes first
 
 
-def _image_opener(header: dict, resolver: "SafeResolver", glb_bin: memoryview | None):
-    """`image_head(entry)` for _check_costs: the first bytes of an image (at most _IMAGE_HEAD), or None."""
-    import base64
-
-    def head_of_file(uri, offset=0):
-        if not isinstance(uri, str):
-            return None
-        if uri.startswith("data:"):
-            try:
-                return base64.b64decode(uri.split(",", 1)[1])[offset : offset + _IMAGE_HEAD]
-            except (ValueError, IndexError):
-                return None
-        real, _ = resolver._locate(uri)
-        if real is None:
-            return None
-        with open(real, "rb") as f:
+def _head(content, offset: int = 0) -> bytes | None:
+    """At most _IMAGE_HEAD bytes of `content` (bytes, or a file's real path) from `offset`."""
+    if content is None:
+        return None
+    if isinstance(content, str):
+        with open(content, "rb") as f:
             f.seek(offset)
             return f.read(_IMAGE_HEAD)
+    return bytes(content[offset : offset + _IMAGE_HEAD])
+
+
+def _image_opener(header: dict, resolver: "SafeResolver", contents: list):
+    """`image_head(entry)` for _check_costs: the first bytes of an image (at most _IMAGE_HEAD), or None."""
 
     def image_head(entry):
         if "uri" in entry:
-            return head_of_file(entry["uri"])
-        views, buffers = header.get("bufferViews") or [], header.get("buffers") or []
+            return _head(_uri_content(entry["uri"], resolver)) if isinstance(entry["uri"], str) else None
+        views = _list(header, "bufferViews")
         index = _int(entry.get("bufferView"))
         if index is None or not 0 <= index < len(views):
             return None
-        offset, buffer = views[index].get("byteOffset", 0), views[index]["buffer"]
-        if isinstance(buffers[buffer], dict) and "uri" in buffers[buffer]:
-            return head_of_file(buffers[buffer]["uri"], offset)
-        return None if glb_bin is None or buffer != 0 else bytes(glb_bin[offset : offset + _IMAGE_HEAD])
+        buffer = views[index]["buffer"]
+        return _head(contents[buffer], views[index].get("byteOffset", 0)) if buffer < len(contents) else None
 
     return image_head
 
@@ -291,17 +368,18 @@ def load_trimesh(path: Path, limits: Limits, merging: bool = True) -> Loaded:
         data = path.read_bytes()
         chunks = _split_glb(path, data)
         header, text = _parse_gltf_json(path, bytes(chunks[0][1]), limits)
-        glb_bin = chunks[1][1] if len(chunks) > 1 and chunks[1][0] == _CHUNK_BIN else None
-        _check_buffer_views(path, header, {} if glb_bin is None else {0: len(glb_bin)})
-        _check_costs(path, header, limits, _image_opener(header, resolver, glb_bin), merging)
+        contents = _buffer_contents(header, resolver, [c for kind, c in chunks[1:] if kind == _CHUNK_BIN])
+        _check_buffer_views(path, header, contents)
+        _check_costs(path, header, limits, _image_opener(header, resolver, contents), merging)
         if text != chunks[0][1]:  # names were repaired: rebuild the container around the new JSON
             chunks[0] = (_CHUNK_JSON, text + b" " * (-len(text) % 4))
             data = _join_glb(chunks)
         source = {"file_obj": io.BytesIO(data), "file_type": "glb"}
     elif suffix == ".gltf":
         header, text = _parse_gltf_json(path, path.read_bytes(), limits)
-        _check_buffer_views(path, header, {})
-        _check_costs(path, header, limits, _image_opener(header, resolver, None), merging)
+        contents = _buffer_contents(header, resolver, [])
+        _check_buffer_views(path, header, contents)
+        _check_costs(path, header, limits, _image_opener(header, resolver, contents), merging)
         source = {"file_obj": io.BytesIO(text), "file_type": "gltf"}
     else:
         source = {"file_obj": str(path)}

@@ -332,22 +332,24 @@ def save_triplane(path, array: np.ndarray, attrs: dict | None = None) -> None:
 
 
 def load_triplane(path) -> tuple[np.ndarray, dict]:
-    """(triplane (3, C, R, R) float32, attrs) from `save_triplane`'s file; MeshError on a bad file."""
-    import h5py
-
+    """(triplane (3, C, R, R) float32, attrs) from `save_triplane`'s file; MeshError on a bad or unsafe file
+    (read through `tritex.safe_hdf5`: nothing outside the file, no dataset before its shape is checked)."""
     from tritex.errors import MeshError
+    from tritex.safe_hdf5 import dataset_shape, open_hdf5, read_array, read_attrs
 
     try:
-        f = h5py.File(path, "r")
-    except (OSError, FileNotFoundError) as exc:
-        raise MeshError(path, f"cannot open triplane file ({type(exc).__name__})") from None
-    with f:
-        if "triplane" not in f:
-            raise MeshError(path, "no 'triplane' dataset")
-        array = np.asarray(f["triplane"][()], np.float32)
-        attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
-    if array.ndim != 4 or array.shape[0] != 3:
-        raise MeshError(path, f"triplane has shape {array.shape}, expected (3, C, R, R)")
+        with open_hdf5(path, "triplane file") as f:
+            shape = dataset_shape(f, "triplane", path)
+            if len(shape) != 4 or shape[0] != 3 or shape[2] != shape[3]:
+                raise MeshError(path, f"triplane has shape {shape}, expected (3, C, R, R)")
+            array = np.asarray(read_array(f, "triplane", path, shape, "f"), np.float32)
+            attrs = read_attrs(f)
+    except MeshError:
+        raise
+    except Exception as exc:
+        raise MeshError(path, f"not a readable triplane file ({type(exc).__name__})") from None
+    if not np.isfinite(array).all():
+        raise MeshError(path, "triplane holds NaN or infinite values")
     return array, attrs
 
 

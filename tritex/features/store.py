@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from tritex.atomic import atomic_path
-
 from tritex.errors import MeshError
+from tritex.safe_hdf5 import open_hdf5, read_array, read_attrs
 
 from .spectral import Spectral, read_spectral, write_spectral
 
@@ -98,41 +98,38 @@ def write_features(path, features, vertices, faces, attrs: dict, spectral: Spect
                 write_spectral(f, spectral)
 
 
-def _plain(value):
-    """h5py attribute values as plain Python values."""
-    if isinstance(value, bytes):
-        return value.decode()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def read_features(path) -> FeatureFile:
-    """Read a feature file; MeshError names the file on anything missing or unreadable."""
-    import h5py
+    """Read a feature file; MeshError names the file on anything missing, malformed, unsafe or unreadable.
 
+    Through `tritex.safe_hdf5`: nothing outside the file is read, and each dataset only once its
+    shape fits the mesh's counts (the vertices and faces datasets; the features and the spectral
+    group must match them). Non-finite values and faces pointing at no vertex are refused, so no
+    later stage computes a map or a GLB from them.
+    """
     path = Path(path)
     if not path.is_file():
         raise MeshError(path, "feature file not found")
     try:
-        with h5py.File(path, "r") as f:
+        with open_hdf5(path, "HDF5 feature file") as f:
             for name in ("features", "vertices", "faces"):
-                if name not in f or not isinstance(f[name], h5py.Dataset):
+                if name not in f:
                     raise MeshError(path, f"feature file has no {name!r} dataset")
-            features = np.asarray(f["features"][()], np.float32)
-            vertices = np.asarray(f["vertices"][()], np.float32)
-            faces = np.asarray(f["faces"][()], np.int32)
-            attrs = {k: _plain(v) for k, v in f.attrs.items()}
+            vertices = np.asarray(read_array(f, "vertices", path, (None, 3), "f"), np.float32)
+            faces = np.asarray(read_array(f, "faces", path, (None, 3), "iu"), np.int64)
+            features = np.asarray(read_array(f, "features", path, (len(vertices), None), "f"), np.float32)
+            attrs = read_attrs(f)
             try:
-                spectral = read_spectral(f, len(vertices), len(faces))
+                spectral = read_spectral(f, len(vertices), len(faces), path)
             except ValueError as exc:
                 raise MeshError(path, str(exc)) from None
     except MeshError:
         raise
     except Exception as exc:  # h5py raises OSError / KeyError / ValueError on corrupt files
         raise MeshError(path, f"not a readable HDF5 feature file ({type(exc).__name__})") from None
-    if features.ndim != 2 or vertices.shape != (len(features), 3):
-        raise MeshError(path, f"features {features.shape} and vertices {vertices.shape} do not match")
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise MeshError(path, f"faces have shape {faces.shape}, expected (F, 3)")
-    return FeatureFile(features, vertices, faces, attrs, spectral)
+    for name, values in (("features", features), ("vertices", vertices)):
+        if not np.isfinite(values).all():
+            raise MeshError(path, f"{name} hold NaN or infinite values in {int((~np.isfinite(values)).any(axis=1).sum()):,} rows")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        bad = int(faces.min()) if faces.min() < 0 else int(faces.max())
+        raise MeshError(path, f"face indices out of range: index {bad:,} with {len(vertices):,} vertices")
+    return FeatureFile(features, vertices, faces.astype(np.int32), attrs, spectral)
