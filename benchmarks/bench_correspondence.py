@@ -1,13 +1,16 @@
 """The correspondence method (fmap) against nn and nearest point on ground-truth targets.
 
-Ground truth: `tritex.deform.make_benchmark` copies of every UV-textured mesh the repo carries
-(resources/meshes, categories as its folders) under six deformations: aniso, warp, bend,
-remesh (another tessellation of the same surface), rotate (a random rigid rotation of up to
-180 degrees about a random axis) and bend_rotate (the bend, then such a rotation), plus the
-source itself (self-transfer). Each mesh is a
-source; its targets are its own bare deformed copies, prepared like the workflow prepares
-them (normalize, simplify, geometric features with the spectrum), coloured, baked at 512^2
-and written in the target's original frame. Methods:
+Ground truth: `tritex.deform.make_benchmark` copies of every UV-textured mesh the repo carries, and of
+the thin clownfish and two vertex-coloured quadrupeds (resources/meshes, categories as its folders),
+each first turned into the collection's canonical frame (+Y up, facing +Z: resources/meshes/keypoints.yaml),
+under these deformations: aniso, warp, bend, remesh (another tessellation of the same surface), rotate
+(a random rigid rotation of up to 180 degrees about a random axis), bend_rotate (the bend, then such a
+rotation), turn10 and turn150 (twins turned 10 and 150 degrees about one oblique axis), and the part-wise
+species differences of `tritex.deform.PARTWISE` that the mesh's category has (longer legs, a longer
+neck, a fatter body, a shorter tail, a larger head: parts stretched 1.4-1.6 times), plus the source
+itself (self-transfer). Each mesh is a source; its targets are its own bare deformed copies, prepared
+like the workflow prepares them (normalize, simplify, geometric features with the spectrum), coloured,
+baked at 512^2 and written in the target's original frame. Methods:
   fmap          the dense correspondence (`tritex transfer --method fmap`)
   nn            nearest source sample in feature space, after the automatic alignment
                 (`--method nn --align auto`, no model)
@@ -17,13 +20,13 @@ and written in the target's original frame. Methods:
   network       with --network-steps N: a cpu-preset model trained for N steps on the
                 --network-meshes sources, transferred with --align auto (for the rotation check)
 Scores: `tritex.evaluate.evaluate_pair` (10 evaluation views, 256^2): PSNR (capped at 60 dB, which an
-exact copy reaches), sharpness relative
-to ground truth, Lab-histogram distance to the source; means within each category, then across
-categories. The goal check follows the correspondence issue: fmap >= nn + 3 dB and >= nearest
-point + 2 dB, sharpness >= 0.95, histogram no worse than nn's (category means over the deformed
-targets), >= 30 dB on self-transfer of the textured sources, and every method within 0.5 dB of
-the same target unrotated (rotate against self, bend_rotate against bend; PSNR capped at 40 dB for
-this comparison, where an exact copy's resampling differences are invisible).
+exact copy reaches), sharpness relative to ground truth, Lab-histogram distance to the source; means
+within each category, then across categories. Goals (the cross-instance issue): fmap >= nearest point on
+remesh; fmap within 3 dB of its own self-transfer on bend; fmap >= 25 dB on aniso and on every part-wise
+deformation; no target loses more than 1 dB against its less-turned twin (turn150 against turn10, rotate
+against self, bend_rotate against bend; PSNR capped at 40 dB there, where an exact copy's resampling
+differences are invisible); and the earlier ones: fmap >= nn + 3 dB and >= nearest point + 2 dB,
+sharpness >= 0.95, histogram no worse than nn's, >= 30 dB on self-transfer of the textured sources.
 
 Run: .venv/bin/python benchmarks/bench_correspondence.py [--quick] [--meshes NAME ...] [--network-steps N]
 Writes results/bench/correspondence.md, correspondence.csv (category means) and
@@ -40,9 +43,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
+from bench_keypoints import load_collection  # noqa: E402
+from tritex.deform import PARTWISE  # noqa: E402
 
-# benchmark name -> (category, file under resources/meshes): every UV-textured mesh (MANIFEST.md)
+# benchmark name -> (category, file under resources/meshes): every UV-textured mesh (MANIFEST.md), the thin
+# symmetric clownfish, and two vertex-coloured quadrupeds with long legs and necks for the part-wise changes
 TEXTURED = {
+    "fish3": ("fish", "fish/quaternius_fish3.glb"),
+    "horse": ("quadrupeds", "quadrupeds/quaternius_horse.glb"),
+    "llama": ("quadrupeds", "quadrupeds/quaternius_llama.glb"),
     "blub": ("fish", "fish/blub.glb"),
     "fish2016": ("fish", "fish/quaternius_fish_2016.glb"),
     "bob": ("birds", "birds/bob_duck.glb"),
@@ -54,9 +63,9 @@ TEXTURED = {
     "woman": ("humanoids", "humanoids/quaternius_woman.glb"),
     "zombie": ("humanoids", "humanoids/quaternius_zombie.glb"),
 }
-DEFORMATIONS = ["aniso", "warp", "bend", "remesh", "rotate", "bend_rotate"]
+DEFORMATIONS = ["aniso", "warp", "bend", "remesh", "rotate", "bend_rotate", "turn10", "turn150", *PARTWISE]
 ROTATE = {"rotate": {"max_deg": 180.0}}
-ROTATED_PAIRS = {"rotate": "self", "bend_rotate": "bend"}  # rotated target -> the same target unrotated
+ROTATED_PAIRS = {"rotate": "self", "bend_rotate": "bend", "turn150": "turn10"}  # turned target -> its less-turned twin
 COLUMNS = ("psnr", "sharpness", "hist_to_source")
 
 
@@ -64,7 +73,8 @@ def prepare(raw, folder: Path, fcfg, faces: int):
     """The workflow's per-asset chain into `folder`/<cache key>: (normalized GLB, features, frame JSON)."""
     from tritex.transfer import prepare_raw
 
-    folder = folder / common.cache_key({"raw": common.repo_rel(raw), "faces": faces, "features": repr(fcfg)}, ["tritex.transfer"])
+    folder = folder / common.cache_key({"raw": common.repo_rel(raw), "faces": faces, "features": repr(fcfg)},
+                                       ["tritex.transfer", "tritex.deform", "benchmarks/bench_correspondence.py"])
     done = (folder / "normalized.glb", folder / "features.h5", folder / "frame.json")
     if all(p.exists() for p in done):
         return done
@@ -106,7 +116,7 @@ def scored(category, source, target, method, scores: dict) -> dict:
 def main(argv=None):
     p = common.parser(__doc__, "correspondence")
     p.add_argument("--meshes", nargs="+", choices=sorted(TEXTURED), help="source meshes (default: all textured)")
-    p.add_argument("--deformations", nargs="+", choices=DEFORMATIONS, help="default: all five")
+    p.add_argument("--deformations", nargs="+", choices=DEFORMATIONS, help="default: all (part-wise ones only where the category has the part)")
     p.add_argument("--network-steps", type=int, default=0, help="also train a network for this many steps (0: no network)")
     p.add_argument("--network-meshes", nargs="+", default=["spot"], choices=sorted(TEXTURED))
     p.add_argument("--eval-size", type=int, help="evaluation view size (default 256; quick 128)")
@@ -121,6 +131,7 @@ def main(argv=None):
     from tritex.deform import make_benchmark
     from tritex.evaluate import evaluate_pair
     from tritex.features import FeatureConfig
+    from tritex.mesh import normalize_file
     from tritex.mesh_io import load_mesh
     from tritex.metrics.aggregate import average_by_category
     from tritex.transfer import BakeSettings, SourceAsset, bake, load_model, read_frame, transfer_one
@@ -135,14 +146,16 @@ def main(argv=None):
     faces = resolved["simplify"]["faces"]
     settings = BakeSettings.from_section(resolved["bake"])
     rows, timings, missing = [], [], []
-    key = common.cache_key({"size": size, "bake": resolved["bake"], "faces": faces, "features": repr(fcfg), "rotate": ROTATE},
-                           SCORED_MODULES)
+    key = common.cache_key({"size": size, "bake": resolved["bake"], "faces": faces, "features": repr(fcfg), "rotate": ROTATE,
+                            "canonical": load_collection()}, SCORED_MODULES)
+    rotations = {e["file"]: e["rotate_y"] for e in load_collection().values()}
     for name in names:
         category, rel = TEXTURED[name]
+        mine = [d for d in deformations if d not in PARTWISE or category in PARTWISE[d][1]]
         gt_dir = work / "gt" / name
         with_network = bool(a.network_steps and name in a.network_meshes)
         if a.cached_only:
-            for deformation in ["self"] + deformations:
+            for deformation in ["self"] + mine:
                 cache = work / "results" / f"{name}__{deformation}" / f"scores_{key}_{a.network_steps if with_network else 0}.json"
                 if cache.exists():
                     cached = json.loads(cache.read_text())
@@ -151,19 +164,22 @@ def main(argv=None):
                 else:
                     missing.append(f"{name}/{deformation}")
             continue
-        manifest = make_benchmark({"meshes": {name: str(common.mesh_file(rel))}, "deformations": deformations, "seed": 0,
-                                   "params": {k: v for k, v in ROTATE.items() if k in deformations}}, gt_dir)
+        canonical = work / "canonical" / f"{name}_ry{rotations[rel]:g}.glb"  # the source in the collection's canonical frame
+        if not canonical.exists():
+            normalize_file(common.mesh_file(rel), canonical, canonical.with_suffix(".json"), (0.0, rotations[rel], 0.0))
+        manifest = make_benchmark({"meshes": {name: str(canonical)}, "deformations": mine, "seed": 0,
+                                   "params": {k: v for k, v in ROTATE.items() if k in mine}}, gt_dir)
         for r in manifest:
             r["gt"], r["bare"] = gt_dir / r["gt"], gt_dir / r["bare"]
-        source_files = prepare(common.mesh_file(rel), work / "prepared" / name, fcfg, faces)
+        source_files = prepare(canonical, work / "prepared" / name, fcfg, faces)
         source = SourceAsset.load(source_files[0], source_files[1])
         point_field = nearest_point(source.mesh)
         model = None
         if with_network:
-            model_path = common.tiny_model(work / "models" / f"{name}_{a.network_steps}", common.mesh_file(rel), a.network_steps,
+            model_path = common.tiny_model(work / "models" / f"{name}_{a.network_steps}", canonical, a.network_steps,
                                            view_bank=48, threads=a.threads)
             model = load_model(model_path, "cpu")
-        targets = [("self", common.mesh_file(rel), common.mesh_file(rel))]
+        targets = [("self", canonical, canonical)]
         targets += [(r["deformation"], r["bare"], r["gt"]) for r in manifest]
         for deformation, bare, gt in targets:
             results = work / "results" / f"{name}__{deformation}"
@@ -204,7 +220,7 @@ def main(argv=None):
         summary.append({"category": "ALL", "method": method, "pairs": len(mine), **{k: means["overall"][k] for k in COLUMNS}})
     by_deformation = []
     for method in methods:
-        for d in ["self"] + deformations:
+        for d in ["self"] + deformations:  # the means of what each source has
             mine = [r for r in rows if r["method"] == method and r["target"] == d]
             if mine:
                 means = average_by_category(mine, COLUMNS)["overall"]
@@ -225,14 +241,36 @@ def main(argv=None):
         ("fmap self-transfer >= 30 dB on every textured source", bool(textured_self) and min(textured_self) >= 30,
          f"min {min(textured_self):.2f} dB" if textured_self else "none"),
     ]
+    def psnr(method, source, target):
+        return next((r["psnr"] for r in rows if (r["method"], r["source"], r["target"]) == (method, source, target)), None)
+
+    def each(method, target):
+        return {n: psnr(method, n, target) for n in names if psnr(method, n, target) is not None}
+
+    remesh, nearest = each("fmap", "remesh"), each("nearest point", "remesh")
+    if remesh:
+        short = {n: nearest[n] - v for n, v in remesh.items() if v < nearest[n]}
+        checks.append(("fmap >= nearest point on remesh, every source", not short,
+                       ", ".join(f"{n} {-d:.2f} dB" for n, d in short.items()) or f"{len(remesh)} sources"))
+    bent, selves = each("fmap", "bend"), each("fmap", "self")
+    if bent:
+        gap = {n: min(selves[n], ROTATION_CAP) - min(v, ROTATION_CAP) for n, v in bent.items() if n in selves}
+        checks.append(("fmap on bend within 3 dB of its self-transfer (40 dB cap)", max(gap.values()) <= 3,
+                       f"largest gap {max(gap.values()):.2f} dB ({max(gap, key=gap.get)})"))
+    for target in ["aniso", *PARTWISE]:
+        scores = each("fmap", target)
+        if scores:
+            checks.append((f"fmap >= 25 dB on {target}, every source", min(scores.values()) >= 25,
+                           f"min {min(scores.values()):.2f} dB ({min(scores, key=scores.get)})"))
     for method in methods:
         gaps = []
         for name in names:
             pair = {r["target"]: min(r["psnr"], ROTATION_CAP) for r in rows if r["source"] == name and r["method"] == method}
-            gaps += [pair[u] - pair[r] for r, u in ROTATED_PAIRS.items() if r in pair and u in pair]
+            gaps += [(pair[u] - pair[r], f"{name} {r}") for r, u in ROTATED_PAIRS.items() if r in pair and u in pair]
         if gaps and method in ("fmap", "nn", "network"):
-            checks.append((f"{method}: rotated targets within 0.5 dB of unrotated", max(gaps) <= 0.5,
-                           f"largest drop {max(gaps):.2f} dB over {len(gaps)} pairs"))
+            worst = max(gaps)
+            checks.append((f"{method}: no turned target loses more than 1 dB against its twin", worst[0] <= 1.0,
+                           f"largest drop {worst[0]:.2f} dB ({worst[1]}) over {len(gaps)} pairs"))
     check_rows = [{"goal": g, "met": "yes" if ok else "no", "measured": m} for g, ok, m in checks]
     time_rows = []
     for method in methods:

@@ -176,8 +176,8 @@ sys.exit(rc)
 
 def measure_command(module: str, argv: list[str], threads: int | None = None, cwd=None, check: bool = True) -> dict:
     """Run `python -m module argv` in a fresh process: wall seconds (with interpreter start and
-    imports, what a user waits for), the module's own seconds, the process's peak RSS and its
-    stderr. `check=False` measures a run that is meant to fail (a refused input) too."""
+    imports, what a user waits for), the module's own seconds, the process's peak RSS, its stdout and
+    its stderr. `check=False` measures a run that is meant to fail (a refused input) too."""
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as fh:
         report = fh.name
     try:
@@ -190,7 +190,7 @@ def measure_command(module: str, argv: list[str], threads: int | None = None, cw
         result = json.loads(Path(report).read_text())
     finally:
         Path(report).unlink(missing_ok=True)
-    return {"seconds": wall, "stderr": proc.stderr, **result}
+    return {"seconds": wall, "stdout": proc.stdout, "stderr": proc.stderr, **result}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -616,6 +616,7 @@ def write_results(name: str, markdown: str = "", values: dict | None = None, qui
         "source": f"measured by {command}",
         "meta": {
             "date": time.strftime("%Y-%m-%d"),
+            "cpu": machine["cpu"],
             "machine": f"{machine['cpu']}, {machine['cores (visible / usable)']} cores, {machine['ram_gb']} GB RAM, torch {machine['torch']}",
             "load_average": machine["load average (1, 5, 15 min)"],
             "command": command,

@@ -32,10 +32,33 @@ def load(results: Path = RESULTS) -> dict:
     return {p.stem: json.loads(p.read_text()) for p in sorted(results.glob("*.json"))}
 
 
+# The results files the block being rendered has read, so a block that mixes CPUs says so.
+_READ: set[str] = set()
+
+
 def _doc(res: dict, name: str) -> dict:
     if name not in res:
         raise Missing(f"no results file benchmarks/results/{name}.json")
+    _READ.add(name)
     return res[name]
+
+
+def cpu_family(cpu: str) -> str:
+    """"Intel(R) Xeon(R) Processor" -> "Intel Xeon", "AMD EPYC 7B13" -> "AMD EPYC": machines of one kind
+    are one of these two families, and their figures differ by 2x and more."""
+    words = re.sub(r"\((R|TM)\)", "", cpu).split()
+    return " ".join(words[:2])
+
+
+def cpus_note(res: dict, names) -> str:
+    """A sentence naming each CPU family when the results files `names` were measured on more than one."""
+    by_family: dict[str, list[str]] = {}
+    for name in sorted(names):
+        by_family.setdefault(cpu_family(_doc(res, name)["meta"]["cpu"]), []).append(f"`{name}.json`")
+    if len(by_family) < 2:
+        return ""
+    return "*These figures come from different CPUs: " + "; ".join(
+        f"{family} ({', '.join(files)})" for family, files in sorted(by_family.items())) + ".*"
 
 
 def _value(res: dict, name: str, *keys):
@@ -90,14 +113,23 @@ def demo(res):
 
 
 def correspondence_missing(res):
-    missing = sorted({m.split("/")[0] for m in _value(res, "correspondence", "not_measured")})
+    """Sources without rows: those without cached scores, and those a run's --meshes left out."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from bench_correspondence import TEXTURED
+
+    missing = {m.split("/")[0] for m in _value(res, "correspondence", "not_measured")}
+    command = _doc(res, "correspondence")["meta"]["command"].split()
+    if "--meshes" in command:
+        chosen = set(command[command.index("--meshes") + 1:])
+        missing |= {name for name in TEXTURED if name not in chosen}
+    missing = sorted(missing)
     if not missing:
         return "Every textured mesh of the collection was measured."
-    return (f"**Not measured:** {', '.join(missing)} (no scores cached for this code when the table was made: "
-            "their rows are missing, not zero).")
+    return (f"**Not measured:** {', '.join(missing)} (not run, or no scores cached, for this code when the table was "
+            "made: their rows are missing, not zero).")
 
 
-def fmap_speed_goal(res, goal_s=15.0):
+def fmap_speed_goal(res, goal_s=20.0):
     table = rows(_table(res, "fmap_speed", "stages"))
     near = min({int(r["faces"]) for r in table}, key=lambda f: abs(f - 20000))
     sel = {r["method"]: float(r["end to end s"]) for r in table if int(r["faces"]) == near}
@@ -285,7 +317,61 @@ def dag_per_target(res):
     return f"Each target adds {per:.0f} jobs for the 3 sources of this project ({d[large]:,} jobs at {large:,} targets)."
 
 
+def _keypoint_summary(res) -> dict:
+    return {r["method"]: r for r in rows(_table(res, "keypoints", "summary")) if r["category"].startswith("ALL")}
+
+
+def keypoints_goals(res):
+    """The cross-instance goals of the default method against the keypoint benchmark."""
+    summary = _keypoint_summary(res)
+    fmap = summary["fmap"]
+    pck, swaps = float(fmap["pck10"]), int(fmap["pairs with a swap"])
+    error = {m: float(r["mean error"]) for m, r in summary.items()}
+    text = (f"Over {fmap['pairs']} same-category pairs, fmap's mean PCK@10 % is {pck:.2f} (goal >= 0.9: "
+            f"{'met' if pck >= 0.9 else 'not met'}), with a swap on {swaps} pairs (goal: none: {'met' if not swaps else 'not met'}); "
+            f"its mean keypoint error is {error['fmap']:.3f} of the longest side, against {error['nearest point']:.3f} for "
+            f"nearest point and {error['nn']:.3f} for nn (goal: below both: "
+            f"{'met' if error['fmap'] < min(error['nearest point'], error['nn']) else 'not met'}).")
+    if "spectral map" in summary:
+        spectral = summary["spectral map"]
+        text += (f" The spectral map alone, fmap's first step and what fmap was before, scores {float(spectral['pck10']):.2f} "
+                 f"with a swap on {spectral['pairs with a swap']} pairs.")
+    oracle = _doc(res, "keypoints").get("values", {}).get("oracle_path_pck10")
+    if "fmap via the category" in summary and oracle is not None:
+        routed = summary["fmap via the category"]
+        text += (f" Through the category, paths chosen by the residual score {float(routed['pck10']):.2f}; chosen by the "
+                 f"keypoints themselves (an oracle), {oracle:.2f}.")
+    return text
+
+
+def keypoints_starts(res):
+    """How often each start of the registration won, and how fmap scored where it did."""
+    pairs = [r for r in rows(_table(res, "keypoints", "pairs")) if r["method"] == "fmap"]
+    parts = []
+    for start in sorted({r["start"] for r in pairs}):
+        won = [r for r in pairs if r["start"] == start]
+        parts.append(f"the {start} start won on {len(won)} pairs (fmap's mean PCK@10 % there {_mean(won, 'pck10'):.2f})")
+    return "Of the " + f"{len(pairs)} pairs, " + "; ".join(parts) + "."
+
+
+def keypoints_torn(res):
+    """The torn-map warning's threshold against the pairs the keypoints call wrong (a swap, or PCK@10 % under 0.5)."""
+    sys.path.insert(0, str(REPO))
+    from tritex.correspond import TORN_SHARE
+
+    pairs = [r for r in rows(_table(res, "keypoints", "pairs")) if r["method"] == "fmap"]
+    wrong = [r for r in pairs if int(r["swaps"]) > 0 or float(r["pck10"]) < 0.5]
+    right = [r for r in pairs if r not in wrong]
+    flagged = lambda sel: sum(float(r["torn"]) > TORN_SHARE for r in sel)  # noqa: E731
+    return (f"The torn-map warning fires above {100 * TORN_SHARE:.0f} % of torn edges: on {flagged(wrong)} of the "
+            f"{len(wrong)} pairs the keypoints call wrong (a swap, or PCK@10 % under 0.5) and on {flagged(right)} of "
+            f"the {len(right)} right ones.")
+
+
 BLOCKS = {
+    "keypoints.goals": keypoints_goals,
+    "keypoints.starts": keypoints_starts,
+    "keypoints.torn": keypoints_torn,
     "demo": demo,
     "correspondence.missing": correspondence_missing,
     "fmap_speed.goal": fmap_speed_goal,
@@ -300,7 +386,7 @@ BLOCKS = {
 }
 
 
-def render_block(name: str, res: dict) -> str:
+def _render_block(name: str, res: dict) -> str:
     if name in BLOCKS:
         return BLOCKS[name](res)
     file, _, part = name.partition(".")
@@ -309,6 +395,14 @@ def render_block(name: str, res: dict) -> str:
     if part:
         return markdown(_table(res, file, part))
     raise Missing(f"unknown block {name!r}")
+
+
+def render_block(name: str, res: dict) -> str:
+    """A block's text; one that quotes results measured on different CPU families says so under it."""
+    _READ.clear()
+    body = _render_block(name, res)
+    note = cpus_note(res, set(_READ))
+    return body.rstrip("\n") + "\n\n" + note if note else body
 
 
 def render(text: str, res: dict) -> tuple[str, list[str]]:

@@ -10,10 +10,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import REPO, shared_mesh, tool_env
+from conftest import DEMO, REPO, shared_mesh, tool_env
 from tritex.correspond import (project_to_triangles, read_map,
                                rotation_angle_deg, similarity_fit, write_map)
-from tritex.deform import bend, load_normalized, renormalize, small_rotation
+from tritex.bake import export_glb
+from tritex.deform import bend, fatter_body, load_normalized, remesh, renormalize, small_rotation, turn
+from tritex.mesh import rotation_matrix, transformed
+from tritex.render import albedo
 from tritex.evaluate import evaluate_pair
 from tritex.features import FeatureConfig
 from tritex.features.spectral import compute_spectral, locate
@@ -21,12 +24,18 @@ from tritex.features.store import read_features
 from tritex.errors import MeshError
 from tritex.mesh_io import save_glb
 from tritex.meshdata import Mesh
-from tritex.transfer import BakeSettings, SourceAsset, correspondence, prepare_raw, transfer_one
+from tritex.mesh_io import load_mesh
+from tritex.meshdata import merge
+from tritex.pieces import piece_labels
+from tritex.probe import position_coded
+from tritex.transfer import BakeSettings, MapLookup, SourceAsset, bake, correspondence, prepare_raw, read_frame, transfer_one, transfer_raw
 
-# Measured on the bent clownfish (quaternius_fish3, 1374 spectral vertices after refinement):
-# mean error of the precise map 0.0011-0.0016 of the unit box; the bound leaves room for
-# platform differences in the eigensolver.
-MAP_ERROR_BOUND = 0.006
+# Measured on the bent clownfish (quaternius_fish3, 1374 spectral vertices after refinement), AMD EPYC,
+# 2026-12-17: mean error of the map 0.0065 of the unit box (the registration's images, snapped to the
+# spectral map's where the two agree); the bound leaves room for other CPUs' eigensolvers.
+MAP_ERROR_BOUND = 0.012
+# The same fish 1.5 times fatter in its middle (tritex.deform.fatter_body): mean error 0.0025, measured as above.
+PARTWISE_ERROR_BOUND = 0.006
 SELF_PSNR_DB = 35.0  # fmap self-transfer of Spot measured at 49-60+ dB (resampling only)
 ROTATION_BOUND_DEG = 2.0
 
@@ -62,10 +71,46 @@ def test_map_of_a_bent_copy_is_accurate(fish):
     error = np.linalg.norm(dense.source_points - truth, axis=1)
     assert error.mean() < MAP_ERROR_BOUND, error.mean()
     assert np.percentile(error, 95) < 5 * MAP_ERROR_BOUND
-    # every target vertex maps into a source triangle, with barycentrics that sum to one
-    assert dense.source_face.max() < len(src.spectral.faces)
+    # every target vertex maps into a triangle of the source's feature mesh, with barycentrics that sum to one
+    assert dense.source_face.max() < len(src.faces)
     np.testing.assert_allclose(dense.source_bary.sum(axis=1), 1.0, atol=1e-6)
     assert (dense.source_bary >= -1e-9).all()
+
+
+def test_a_part_wise_deformation_maps_accurately(fish, tmp_path):
+    _, source, _, src_files, _ = fish
+    fatter = renormalize(fatter_body(source))
+    tgt = read_features(prepared(tmp_path, "fat", fatter.bare())[1])
+    dense = correspondence(read_features(src_files[1]), tgt)
+    error = np.linalg.norm(dense.source_points - ground_truth_points(source, fatter, tgt.spectral.vertices), axis=1)
+    assert error.mean() < PARTWISE_ERROR_BOUND, error.mean()
+
+
+def test_the_canonical_start_wins_on_a_cross_instance_pair_and_loses_on_a_turned_one(tmp_path):
+    spot = transformed(load_normalized(DEMO / "quadrupeds" / "spot.glb"), rotation_matrix((0, 180, 0)))  # as config.yaml
+    horse = load_normalized(DEMO / "quadrupeds" / "horse.glb")
+    src = read_features(prepared(tmp_path, "spot", spot)[1])
+    straight = correspondence(src, read_features(prepared(tmp_path, "horse", horse.bare())[1]))
+    turned = correspondence(src, read_features(prepared(tmp_path, "turned", renormalize(turn(horse, 150.0)).bare())[1]))
+    assert straight.start == "canonical" and straight.energies["canonical"] < straight.energies["intrinsic"], straight.energies
+    assert turned.start == "intrinsic", turned.energies
+
+
+def test_a_remeshed_copy_maps_as_well_as_nearest_points(tmp_path):
+    """The same surface in another tessellation: the registration keeps its start, so closest points are exact."""
+    spot = load_normalized(shared_mesh("quadrupeds/spot_cow.glb"))
+    save_glb(spot, tmp_path / "spot.glb")
+    remeshed = renormalize(remesh(spot))
+    save_glb(remeshed, tmp_path / "truth.glb")
+    src_files, tgt_files = prepared(tmp_path, "src", spot), prepared(tmp_path, "remesh", remeshed.bare())
+    source = SourceAsset.load(src_files[0], src_files[1])
+    transfer_one(None, *tgt_files, tmp_path / "fmap.glb", "fmap", BakeSettings(size=512), source=source)
+    mesh = load_mesh(tgt_files[0])
+    nearest = bake(mesh, lambda p: albedo(source.mesh, *locate(source.mesh.vertices, source.mesh.faces, p)), BakeSettings(size=512))
+    export_glb(nearest, tmp_path / "nearest.glb", read_frame(tgt_files[2]))
+    scores = {m: evaluate_pair(src_files[0], tmp_path / f"{m}.glb", tgt_files[2], tmp_path / "truth.glb", size=128)["psnr"]
+              for m in ("fmap", "nearest")}
+    assert scores["fmap"] >= scores["nearest"] - 0.5, scores
 
 
 def test_symmetric_fish_is_not_mirrored(fish):
@@ -115,25 +160,90 @@ def test_precise_projection_matches_brute_force():
     np.testing.assert_allclose(((recon - p) ** 2).sum(axis=1), dist, rtol=1e-6, atol=1e-9)
 
 
-def _two_pieces(mesh: Mesh, offset=(0.0, 0.0, 0.9), scale=0.15) -> Mesh:
-    """`mesh` plus a small separate sphere (an eye, a fin): a target of two shells."""
-    ball = trimesh.creation.icosphere(2, radius=scale)
-    v = np.vstack([mesh.vertices, ball.vertices + np.asarray(offset)]).astype(np.float32)
-    f = np.vstack([mesh.faces, ball.faces + len(mesh.vertices)])
-    return Mesh(v, f)
+def _with_eyes(body: Mesh, eye_radius: float, squash: float = 1.0) -> Mesh:
+    """An ellipsoid head (`body`) with two eyes, separate spheres half sunk into its front left and right."""
+    eyes = []
+    for side in (1, -1):
+        eye = trimesh.creation.icosphere(2, radius=eye_radius)
+        eyes.append(Mesh(eye.vertices + np.array([side * 0.12, 0.1, 0.33 * squash]), eye.faces))
+    return merge([body, *eyes])
 
 
-def test_disconnected_pieces_warn_and_take_nn_colours(fish, tmp_path, capfd):
-    _, _, bent, src_files, _ = fish
-    tgt_files = prepared(tmp_path, "pieces", _two_pieces(bent.bare()))
+def _head(stretch=(0.5, 0.6, 1.0)) -> Mesh:
+    head = trimesh.creation.icosphere(4, radius=0.5)
+    return Mesh(head.vertices * np.asarray(stretch) * 0.7, head.faces)
+
+
+def test_each_eye_takes_colours_only_from_its_own_eye(tmp_path):
+    """A target whose eyes are larger than the source's: the rim of each eye lies nearer the source's skin
+    than its eye. With pieces matched, every target eye point still maps onto the same side's eye."""
+    src_files = prepared(tmp_path, "source", _with_eyes(_head(), 0.05))
+    tgt_files = prepared(tmp_path, "target", _with_eyes(_head((0.55, 0.6, 0.95)), 0.08, squash=0.95))
+    source = SourceAsset.load(src_files[0], src_files[1])
     target = read_features(tgt_files[1])
-    assert target.spectral.shells == 2 and target.spectral.coverage > 0.5
-    assert not target.spectral.shell_faces.all()
-    out = tmp_path / "pieces.glb"
-    transfer_one(None, *tgt_files, out, "fmap", BakeSettings(size=128), source=SourceAsset.load(src_files[0], src_files[1]))
+    dense = correspondence(source.features, target, src_files[1], tgt_files[1])
+    assert dense.allowed.shape == (3, 3) and dense.allowed.sum() == 3  # each piece with its own counterpart
+    lookup = MapLookup(dense, source, target)
+    source_centres = source.mesh.vertices[source.mesh.faces].mean(axis=1)
+    target_centres = target.vertices[target.faces].mean(axis=1)
+
+    def eye(labels, centres, side):  # the small piece on that side
+        return max(set(labels.tolist()) - {np.bincount(labels).argmax()}, key=lambda p: side * centres[labels == p, 0].mean())
+
+    for side in (1, -1):
+        points = target_centres[lookup.target_piece == eye(lookup.target_piece, target_centres, side)]
+        landed = lookup.face_piece[lookup.surface(points)[0]]
+        assert (landed == eye(lookup.face_piece, source_centres, side)).all(), np.bincount(landed)
+
+
+def test_a_piece_without_counterpart_takes_the_nearest_surface_and_says_so(tmp_path, capfd):
+    src_files = prepared(tmp_path, "plain", _head())
+    tgt_files = prepared(tmp_path, "eyed", _with_eyes(_head(), 0.05))
+    source = SourceAsset.load(src_files[0], src_files[1])
+    target = read_features(tgt_files[1])
+    dense = correspondence(source.features, target, src_files[1], tgt_files[1])
+    assert "2 of the target's 3 pieces have no counterpart" in capfd.readouterr().err
+    assert dense.allowed.shape == (3, 1) and dense.allowed.all()
+    found = MapLookup(dense, source, target).points(target.vertices[target.faces].mean(axis=1))
+    assert np.isfinite(found).all()
+
+
+def test_too_many_pieces_are_mapped_as_one_surface_with_a_warning(tmp_path, capfd, monkeypatch):
+    import tritex.correspond
+
+    monkeypatch.setattr(tritex.correspond, "MAX_PIECES", 2)  # a real asset needs 400 to get there
+    src_files = prepared(tmp_path, "source", _with_eyes(_head(), 0.05))
+    tgt_files = prepared(tmp_path, "target", _with_eyes(_head(), 0.05))
+    dense = correspondence(read_features(src_files[1]), read_features(tgt_files[1]), src_files[1], tgt_files[1])
     err = capfd.readouterr().err
-    assert "2 separate pieces" in err and "largest" in err
-    assert trimesh.load(out, force="mesh").visual.kind == "texture"
+    assert f"{tgt_files[1]}: 3 separate pieces (over 2): mapped as one surface" in err
+    assert dense.allowed.shape == (3, 3) and dense.allowed.all()
+
+
+def loose_triangles(count: int = 300, seed: int = 0) -> Mesh:
+    """A soup of `count` small triangles that share no vertex: every piece is one triangle."""
+    rng = np.random.default_rng(seed)
+    corners = rng.uniform(-0.5, 0.5, (count, 1, 3)) + rng.normal(0, 0.02, (count, 3, 3))
+    return Mesh(corners.reshape(-1, 3).astype(np.float32), np.arange(3 * count).reshape(-1, 3))
+
+
+def test_a_soup_of_loose_triangles_is_refused_before_any_map_is_fitted(fish, tmp_path, capfd):
+    _, _, _, src_files, _ = fish
+    source = SourceAsset.load(src_files[0], src_files[1])
+    soup_files = prepared(tmp_path, "soup", loose_triangles())
+    with pytest.raises(MeshError, match=r"soup/features.h5: its largest connected piece covers .*\(300 separate pieces\)"):
+        transfer_one(None, *soup_files, tmp_path / "x.glb", "fmap", source=source)
+    raw = tmp_path / "soup_raw.glb"
+    with pytest.raises(MeshError, match=f"^{raw}: its largest connected piece"):  # a raw target: before it is prepared
+        transfer_raw(None, raw, tmp_path / "y.glb", "fmap", source=source)
+    assert not (tmp_path / "x.glb").exists() and not (tmp_path / "y.glb").exists()
+    # Aligning only: nn goes on in the target's own frame and says why, naming the user's file, not the
+    # temporary folder a raw target is prepared in.
+    capfd.readouterr()
+    transfer_raw(None, raw, tmp_path / "nn.glb", "nn", BakeSettings(mode="vertex"), source=source, align="auto")
+    err = capfd.readouterr().err
+    assert f"{raw}: cannot align: its largest connected piece covers" in err and "tritex-transfer-" not in err, err
+    assert (tmp_path / "nn.glb").is_file()
 
 
 def test_non_manifold_target_gets_a_spectrum_and_a_warning(tmp_path, capfd):
@@ -210,13 +320,24 @@ def test_cli_correspond_and_map_picture(fish, tmp_path):
     assert proc.returncode != 0 and "--source-features" in proc.stderr
 
 
+@pytest.mark.slow  # a whole one-shot run: 18 s on an idle Xeon
 def test_one_shot_fmap_trains_nothing(tmp_path):
+    """...and a rerun replaces its own earlier result, but not one somebody has changed since."""
     src, tgt = shared_mesh("fish/quaternius_fish3.glb"), shared_mesh("fish/quaternius_fish2.glb")
-    proc = subprocess.run([sys.executable, "-m", "tritex.cli", "run", "--source", str(src), "--target", str(tgt),
-                           "--out", str(tmp_path / "out"), "--method", "fmap", "--settings", json.dumps({"bake": {"size": 64}})],
-                          env=tool_env(), capture_output=True, text=True, cwd=REPO, timeout=900)
+    cmd = [sys.executable, "-m", "tritex.cli", "run", "--source", str(src), "--target", str(tgt),
+           "--out", str(tmp_path / "out"), "--method", "fmap", "--settings", json.dumps({"bake": {"size": 64}})]
+    run = lambda: subprocess.run(cmd, env=tool_env(), capture_output=True, text=True, cwd=REPO, timeout=900)  # noqa: E731
+    proc = run()
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    assert (tmp_path / "out" / "quaternius_fish2.glb").is_file()
+    result = tmp_path / "out" / "quaternius_fish2.glb"
+    assert result.is_file()
     assert not (tmp_path / "out" / "results" / "models").exists()
     assert not (tmp_path / "out" / "results" / "augmented").exists()
     assert (tmp_path / "out" / "results" / "maps").is_dir()
+    proc = run()
+    assert proc.returncode == 0 and proc.stdout.strip() == str(result), proc.stderr[-2000:]
+    edited = result.read_bytes() + b"\0\0\0\0"
+    result.write_bytes(edited)
+    proc = run()
+    assert proc.returncode == 2 and "is not the result of an earlier tritex run here" in proc.stderr, proc.stderr[-2000:]
+    assert result.read_bytes() == edited

@@ -37,7 +37,8 @@ def test_every_results_file_and_quoted_script_is_run_by_run_all():
         doc = json.loads(path.read_text())
         # a results file is a run_all entry (a reduced run of a script may have a name of its own)
         assert re.search(rf'"{path.stem}": \("bench_\w+\.py"', run_all), f"{path.name}: not a run_all benchmark"
-        assert {"source", "meta", "tables", "values"} <= set(doc) and {"date", "machine", "command"} <= set(doc["meta"])
+        assert {"source", "meta", "tables", "values"} <= set(doc) and {"date", "machine", "command", "cpu"} <= set(doc["meta"])
+        assert render_readme.cpu_family(doc["meta"]["cpu"]) in ("Intel Xeon", "AMD EPYC"), path.name
 
 
 def test_every_block_names_something_that_renders():
@@ -65,3 +66,15 @@ def test_a_benchmark_table_survives_the_results_file(tmp_path, monkeypatch):
     assert doc["values"] == {"x": 1.5} and doc["source"].startswith("measured by")
     monkeypatch.setenv("TRITEX_BENCH_RESULTS", str(tmp_path / "env"))
     assert common.write_results("demo_test", text).parent == tmp_path / "env"
+
+
+def test_a_block_that_mixes_cpu_families_says_so():
+    results = render_readme.load()
+    assert render_readme.cpu_family("AMD EPYC 7B13 64-Core Processor") == "AMD EPYC"
+    assert render_readme.cpus_note(results, ["quality", "quality_source_point"]) == ""  # both Intel Xeon
+    results["quality_source_point"] = json.loads(json.dumps(results["quality_source_point"]))
+    results["quality_source_point"]["meta"]["cpu"] = "AMD EPYC"
+    body = render_readme.render_block("heads", results)
+    assert body.endswith("*These figures come from different CPUs: AMD EPYC (`quality_source_point.json`); "
+                         "Intel Xeon (`quality.json`).*")
+    assert "different CPUs" not in render_readme.render_block("quality.pairs", results)

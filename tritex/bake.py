@@ -294,9 +294,10 @@ def bake_vertex_colors(mesh: Mesh, color_fn, batch_size: int = 65536) -> Mesh:
 # export and validation
 
 
-def export_glb(mesh: Mesh, path, transform=None) -> None:
+def export_glb(mesh: Mesh, path, transform=None, record: dict | None = None) -> None:
     """Write `mesh` as GLB (atomically), first moving it by the 4x4 affine `transform` if given,
-    e.g. the inverse of the normalisation so results land in the target's original frame."""
+    e.g. the inverse of the normalisation so results land in the target's original frame;
+    `record` is its provenance (`tritex.provenance`)."""
     if transform is not None:
         t = np.asarray(transform, np.float64)
         if t.shape != (4, 4) or not np.all(np.isfinite(t)):
@@ -306,7 +307,7 @@ def export_glb(mesh: Mesh, path, transform=None) -> None:
         if abs(np.linalg.det(t[:3, :3])) < 1e-12:
             raise ValueError("transform is singular")
         mesh = transformed(mesh, t)
-    save_glb(mesh, path)
+    save_glb(mesh, path, record)
 
 
 def validate_gltf(path) -> dict:

@@ -12,13 +12,18 @@ How (the machinery is pyFM's, `pyfmaps` on PyPI):
    Laplacian and with the descriptors, and the orientation-preserving term (Ren et al. 2018),
    which stops left/right flips on symmetric shapes.
 3. ZoomOut (Melzi et al. 2019) to `k_final` >= 100 eigenfunctions.
-4. A second start: the target aligned to the source by a trimmed similarity fit of the first
-   map, then nearest points, refined by the same ZoomOut. It wins where the shape is stretched
-   in a way no isometry explains (anisotropic scale). The map with fewer torn edges is kept.
-5. Precise: each target vertex is projected, in the spectral embedding, onto the source
-   triangles around its nearest vertex (Ezuz & Ben-Chen 2017, restricted to the 1-ring), so it
-   maps to a source face and barycentrics rather than to a vertex.
-Points between target vertices are interpolated inside their target triangle (`pull_back`).
+4. Precise: each target vertex is projected, in the spectral embedding, onto the source triangles
+   around its nearest vertex (Ezuz & Ben-Chen 2017, restricted to the 1-ring), so it maps to a
+   source face and barycentrics rather than to a vertex. A trimmed similarity fit of that map is
+   the intrinsic start.
+5. Registration (`tritex.register`): the target is deformed onto the source from two starts, the
+   intrinsic one and the canonical one (the normalized frames as they are, the boxes' proportions
+   matched axis by axis: meshes of a category face the same way once normalized, the paper's own
+   assumption). The start whose registration ends at the lower energy wins: that criterion is the
+   registration's own and favours neither start. A turned target's canonical start ends far off.
+6. Pieces (`tritex.pieces`): every target piece is matched to the source pieces it may take
+   colours from. A target point then maps, through the deformation, to its closest point on those
+   pieces of the source's surface (`deformed_points`, `MapLookup` in `tritex.transfer`).
 """
 
 from __future__ import annotations
@@ -30,9 +35,16 @@ import scipy.sparse as sp
 
 from .features import FRAME_CHANNELS
 from .features.spectral import Spectral, locate
+from .pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels
+from .register import RegisterSettings, register, tips
 
-MAP_FORMAT = "tritex-map/1"
+MAP_FORMAT = "tritex-map/2"
 TORN_RATIO = 4.0  # an edge stretched or shrunk by more than this factor is torn
+TORN_SHARE = 0.15  # over this share of torn edges the map warns: above every pair of the keypoint benchmark (README)
+# A map is fitted on each mesh's largest connected piece; below this share of the area there is too little
+# to map, and the similarity fit of that piece collapses the rest. Every mesh of resources/ has at least
+# 51% in one piece (Kenney's character, 11 pieces); a soup of N loose triangles has 1/N.
+MIN_MAPPED_SHARE = 0.1
 
 
 @dataclass
@@ -47,21 +59,51 @@ class MapSettings:
     descriptor_dims: int = 32
     subsample: int = 3000  # ZoomOut's nearest-neighbour steps on this many farthest points
     trim: float = 0.2  # share of the worst correspondences the similarity fit ignores
+    starts: tuple[str, ...] = ("canonical", "intrinsic")  # the registration's starts (STARTS)
+    snap_reach: float = 0.03  # spectral images this close to the registration's may replace them (`snapped`)
+    register: RegisterSettings = field(default_factory=RegisterSettings)
 
 
 @dataclass
 class DenseMap:
-    """Every target spectral vertex mapped onto the source's spectral mesh, plus the fit behind it."""
+    """The target deformed onto its source, and every target spectral vertex's image on the source."""
 
     target_vertices: np.ndarray  # (n2, 3) the target's spectral vertices
-    source_face: np.ndarray  # (n2,) face of the source's spectral mesh
+    source_face: np.ndarray  # (n2,) face of the source's feature mesh each target spectral vertex maps to
     source_bary: np.ndarray  # (n2, 3) barycentrics in it
     source_points: np.ndarray  # (n2, 3) the mapped points (normalized source frame)
     fmap: np.ndarray  # (k2, k1) functional map, source basis -> target basis
-    target_to_source: np.ndarray  # (4, 4) trimmed similarity fit (rotation, uniform scale, translation)
-    start: str  # "intrinsic" or "aligned": which start won
+    target_to_source: np.ndarray  # (4, 4) trimmed similarity fit of the deformation (rotation, uniform scale, translation)
+    start: str  # the start whose registration won (STARTS)
     torn: float  # share of target edges the map tears
+    affine: np.ndarray  # (4, 4) the registration's affine part
+    displacement: np.ndarray  # (n2, 3) and its displacement of each target spectral vertex
+    allowed: np.ndarray  # (target pieces, source pieces) bool: where each target piece takes colours (tritex.pieces)
+    energies: dict[str, float] = field(default_factory=dict)  # each start's final registration energy
+    residual: float = 0.0  # RMS distance of the winning registration's final pairing
     warnings: list[str] = field(default_factory=list)
+    spectral_points: np.ndarray | None = None  # (n2, 3) the spectral map's images alone, for benchmarks; not saved
+
+
+def unmappable(coverage: float, shells: int) -> str | None:
+    """Why a mesh whose largest piece covers `coverage` of its area (of `shells` pieces) cannot be mapped, or None."""
+    if coverage >= MIN_MAPPED_SHARE:
+        return None
+    return (f"its largest connected piece covers {100 * coverage:.2g}% of its surface ({shells:,} separate pieces), "
+            f"under the {100 * MIN_MAPPED_SHARE:g}% a correspondence needs; use method nn or network with align none")
+
+
+def check_mappable_file(path, limits=None) -> None:
+    """Refuse, up front, a mesh file no correspondence can be fitted on (`unmappable`): a soup of loose
+    triangles would pass normalize, simplify and minutes of features before the map found it."""
+    from .errors import MeshError
+    from .features.spectral import largest_shell
+    from .mesh_io import load_mesh
+
+    mesh = load_mesh(path, limits)
+    problem = unmappable(*largest_shell(mesh.vertices, mesh.faces))
+    if problem:
+        raise MeshError(path, problem)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -69,7 +111,7 @@ class DenseMap:
 
 
 def descriptors(features: np.ndarray, channels: list[str], spectral: Spectral) -> np.ndarray:
-    """The intrinsic feature channels read at the spectral vertices (n, d)."""
+    """The intrinsic feature channels (not normals, not positions) read at the spectral vertices (n, d)."""
     keep = [i for i, name in enumerate(channels) if name not in FRAME_CHANNELS]
     if not keep:
         raise ValueError("the features have no intrinsic channels to build a correspondence from")
@@ -212,15 +254,9 @@ def zoomout(fm0: np.ndarray, source: Spectral, target: Spectral, k_final: int, s
     return fm
 
 
-def _nearest_vertices(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    from scipy.spatial import cKDTree
-
-    return cKDTree(reference).query(query)[1]
-
-
 def functional_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_desc: np.ndarray,
-                   settings: MapSettings = MapSettings()) -> tuple[np.ndarray, str, float, np.ndarray]:
-    """(fmap, start, torn share, vertex map target -> source vertex) after both starts; see the module docstring."""
+                   settings: MapSettings = MapSettings()) -> tuple[np.ndarray, np.ndarray]:
+    """(fmap, vertex map target -> source vertex): descriptors, orientation term, ZoomOut."""
     from pyFM.functional import FunctionalMapping
 
     k_final = int(min(settings.k_final, len(source.evals), len(target.evals)))
@@ -230,18 +266,8 @@ def functional_map(source: Spectral, source_desc: np.ndarray, target: Spectral, 
     model.add_descriptors(a, b)
     model.fit(K=(k_init, k_init), w_descr=settings.descriptor_weight, w_lap=settings.laplacian_weight,
               w_dcomm=settings.commutativity_weight, w_orient=settings.orientation_weight)
-    candidates = []
-    intrinsic = zoomout(model.FM_12, source, target, k_final, settings)
-    p2p = vertex_map(intrinsic, source, target)
-    candidates.append(("intrinsic", intrinsic, p2p))
-    align = trimmed_similarity(target.vertices, source.vertices[p2p], target.areas, settings.trim)
-    start = _nearest_vertices(apply(align, target.vertices), source.vertices)
-    fm0 = np.linalg.lstsq(target.evecs[:, :k_init], source.evecs[start, :k_init], rcond=None)[0]
-    aligned = zoomout(fm0, source, target, k_final, settings)
-    candidates.append(("aligned", aligned, vertex_map(aligned, source, target)))
-    scored = [(torn_fraction(target, source.vertices[m]), name, fm, m) for name, fm, m in candidates]
-    torn, name, fm, p2p = min(scored, key=lambda s: s[0])
-    return fm, name, torn, p2p
+    fm = zoomout(model.FM_12, source, target, k_final, settings)
+    return fm, vertex_map(fm, source, target)
 
 
 def _vertex_faces(n_vertices: int, faces: np.ndarray):
@@ -310,44 +336,93 @@ def precise_map(source: Spectral, target: Spectral, fm: np.ndarray, p2p: np.ndar
     return face_out, bary_out
 
 
+def canonical_start(source_vertices: np.ndarray, target_vertices: np.ndarray) -> np.ndarray:
+    """The normalized frames as they are, the target's box scaled axis by axis onto the source's box."""
+    lo_s, hi_s = source_vertices.min(axis=0), source_vertices.max(axis=0)
+    lo_t, hi_t = target_vertices.min(axis=0), target_vertices.max(axis=0)
+    scale = np.clip((hi_s - lo_s) / np.maximum(hi_t - lo_t, 1e-9), 1 / 3, 3)
+    out = np.eye(4)
+    out[:3, :3] = np.diag(scale)
+    out[:3, 3] = (lo_s + hi_s) / 2 - scale * (lo_t + hi_t) / 2
+    return out
+
+
+# A start of the registration: (source feature mesh vertices, target feature mesh vertices, intrinsic fit) -> 4x4.
+STARTS = {
+    "canonical": lambda source_vertices, target_vertices, intrinsic: canonical_start(source_vertices, target_vertices),
+    "intrinsic": lambda source_vertices, target_vertices, intrinsic: intrinsic,
+}
+
+
+def deformed_points(dense: DenseMap, target: Spectral, points: np.ndarray) -> np.ndarray:
+    """Target points (any piece) in the source's frame: the affine part, plus the displacement at each
+    point's closest place on the target's spectral mesh (a loose piece moves with the body beside it)."""
+    from .register import apply_affine
+
+    face, bary = locate(target.vertices, target.faces, points)
+    return apply_affine(dense.affine, points) + np.einsum("nk,nkd->nd", bary, dense.displacement[target.faces[face]])
+
+
+def snapped(target: Spectral, reg, intrinsic: np.ndarray, settings: "MapSettings") -> np.ndarray:
+    """The registration's displacement, each vertex moved on to the spectral map's image where that image
+    lies within `snap_reach` of the registration's, unless the start already lay on the source (no
+    deformation bettered it).
+
+    Where two meshes are nearly isometric (a bent copy), the spectral map is the more precise of the two:
+    the registration slides a little along featureless surfaces. Where the spectral map swaps parts, its
+    images lie far off and the registration's stand. A target that the registration lays on the source
+    (a remeshed copy, an anisotropic scaling) is mapped exactly by closest points, and keeps them.
+    """
+    moved = reg.deformed(target.vertices)
+    if reg.kept_start:
+        return reg.displacement
+    agree = np.linalg.norm(intrinsic - moved, axis=1) < settings.snap_reach
+    return reg.displacement + np.where(agree[:, None], intrinsic - moved, 0.0)
+
+
 def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_desc: np.ndarray,
+            source_mesh: tuple[np.ndarray, np.ndarray], target_mesh: tuple[np.ndarray, np.ndarray],
             settings: MapSettings = MapSettings()) -> DenseMap:
-    """The dense map target -> source; see the module docstring."""
-    fm, start, torn, p2p = functional_map(source, source_desc, target, target_desc, settings)
+    """The dense map target -> source; see the module docstring. `source_mesh` and `target_mesh` are
+    the feature meshes (vertices, faces), every piece of them."""
+    fm, p2p = functional_map(source, source_desc, target, target_desc, settings)
     face, bary = precise_map(source, target, fm, p2p)
     points = np.einsum("nk,nkd->nd", bary, source.vertices[source.faces[face]])
-    fit = trimmed_similarity(target.vertices, points, target.areas, settings.trim)
+    intrinsic = trimmed_similarity(target.vertices, points, target.areas, settings.trim)
+    s_vertices, s_faces = (np.asarray(a) for a in source_mesh)
+    t_vertices, t_faces = (np.asarray(a) for a in target_mesh)
+    source_tips = source.vertices[tips(source.vertices, source.faces, settings.register.tip_radius)]
+    runs = {name: register(target, s_vertices, s_faces, STARTS[name](s_vertices, t_vertices, intrinsic), settings.register,
+                           source_tips, points) for name in settings.starts}
+    start = min(runs, key=lambda name: runs[name].energy)
+    reg = runs[start]
+    displacement = snapped(target, reg, points, settings)
+    dense = DenseMap(target.vertices, face, bary, points, fm, np.eye(4), start, 0.0, reg.affine, displacement,
+                     np.ones((1, 1), bool), {n: float(r.energy) for n, r in runs.items()}, float(reg.residual),
+                     spectral_points=points)
     warnings = []
-    if torn > 0.3:
-        warnings.append(f"the map tears {100 * torn:.0f}% of the target's edges: parts may land on the wrong part")
-    return DenseMap(target.vertices, face, bary, points, fm, fit, start, torn, warnings)
-
-
-# ---------------------------------------------------------------------------------------------
-# pulling points back through the map
-
-
-def pull_back(dense: DenseMap, target: Spectral, points: np.ndarray) -> np.ndarray:
-    """Source points for query points on the target (both normalized frames), (N, 3).
-
-    A query point is located in its target triangle; its image interpolates the images of the
-    triangle's corners. Where the map tears the triangle (its corners' images spread more than
-    TORN_RATIO times the corners themselves, scaled by the map's overall stretch), the corner
-    nearest the query point is used instead, so no point is sent into the space between two parts.
-    """
-    face, bary = locate(target.vertices, target.faces, points)
-    corners = dense.source_points[target.faces[face]]  # (N, 3, 3)
-    mapped = np.einsum("nk,nkd->nd", bary, corners)
-    own = target.vertices[target.faces[face]]
-
-    def spread(tri):
-        return np.linalg.norm(tri - tri.mean(axis=1, keepdims=True), axis=2).max(axis=1)
-
-    stretch = float(np.cbrt(abs(np.linalg.det(dense.target_to_source[:3, :3])))) or 1.0
-    torn = spread(corners) > TORN_RATIO * stretch * spread(own) + 1e-9
-    if torn.any():
-        mapped[torn] = corners[torn, np.argmax(bary[torn], axis=1)]
-    return mapped
+    t_label, n_t = piece_labels(t_vertices, t_faces)
+    s_label, n_s = piece_labels(s_vertices, s_faces)
+    if max(n_t, n_s) > MAX_PIECES:
+        warnings.append(f"{max(n_t, n_s)} separate pieces (over {MAX_PIECES}): mapped as one surface, pieces not matched")
+        dense.allowed = np.ones((n_t, n_s), bool)
+    else:
+        dense.allowed, matched = match_pieces(deformed_points(dense, target, t_vertices), t_faces, t_label, n_t,
+                                              s_vertices, s_faces, s_label, n_s)
+        alone = int((~matched).sum())
+        if alone:
+            warnings.append(f"{alone} of the target's {n_t} pieces have no counterpart among the source's {n_s}: "
+                            "they take the colours of the nearest source surface")
+    moved = deformed_points(dense, target, target.vertices)
+    main = t_label[locate(t_vertices, t_faces, target.vertices)[0]]
+    dense.source_face, dense.source_bary = closest_on_pieces(s_vertices, s_faces, s_label, moved, main, dense.allowed)
+    dense.source_points = np.einsum("nk,nkd->nd", dense.source_bary, s_vertices[s_faces[dense.source_face]])
+    dense.target_to_source = trimmed_similarity(target.vertices, moved, target.areas, settings.trim)
+    dense.torn = torn_fraction(target, dense.source_points)
+    if dense.torn > TORN_SHARE:
+        warnings.append(f"the map tears {100 * dense.torn:.0f}% of the target's edges: parts may land on the wrong part")
+    dense.warnings = warnings
+    return dense
 
 
 # ---------------------------------------------------------------------------------------------
@@ -369,46 +444,64 @@ def write_map(path, dense: DenseMap, attrs: dict | None = None) -> None:
             f.create_dataset("source_points", data=dense.source_points.astype(np.float64))
             f.create_dataset("fmap", data=dense.fmap.astype(np.float64))
             f.create_dataset("target_to_source", data=dense.target_to_source.astype(np.float64))
+            f.create_dataset("affine", data=dense.affine.astype(np.float64))
+            f.create_dataset("displacement", data=dense.displacement.astype(np.float64))
+            f.create_dataset("allowed", data=dense.allowed.astype(bool))
             f.attrs["format"] = MAP_FORMAT
             f.attrs["start"] = dense.start
             f.attrs["torn"] = float(dense.torn)
+            f.attrs["residual"] = float(dense.residual)
+            f.attrs["energies"] = json.dumps(dense.energies, sort_keys=True)
             f.attrs["warnings"] = json.dumps(dense.warnings)
             for key, value in (attrs or {}).items():
                 f.attrs[key] = value
 
 
-def read_map(path) -> DenseMap:
-    """A map file, checked: MeshError names the file on anything missing, malformed or out of range."""
+def read_map(path, target_vertices: int | None = None) -> DenseMap:
+    """A map file, checked: MeshError names the file on anything missing, malformed, unsafe or out of range.
+
+    Through `tritex.safe_hdf5`: nothing outside the file is read, and no dataset before its shape
+    fits the target's spectral vertex count (`target_vertices` when the caller knows it, else the
+    map's own `target_vertices` dataset).
+    """
     import json
 
-    import h5py
-
     from .errors import MeshError
+    from .safe_hdf5 import dataset_shape, open_hdf5, read_array
 
     try:
-        with h5py.File(path, "r") as f:
+        with open_hdf5(path, "map file") as f:
             if f.attrs.get("format") != MAP_FORMAT:
                 raise MeshError(path, f"not a tritex map file (expected format {MAP_FORMAT})")
-            data = {k: np.asarray(f[k][()]) for k in ("target_vertices", "source_face", "source_bary", "source_points",
-                                                         "fmap", "target_to_source")}
-            start, torn = str(f.attrs["start"]), float(f.attrs["torn"])
+            shape = dataset_shape(f, "target_vertices", path)
+            if target_vertices is not None and shape[:1] != (target_vertices,):
+                raise MeshError(path, f"the map was made for another target mesh ({shape[0] if shape else 0:,} spectral vertices, "
+                                      f"this one has {target_vertices:,}); recompute it with `tritex correspond`")
+            vertices = read_array(f, "target_vertices", path, (None, 3), "f")
+            n = len(vertices)
+            data = {"target_vertices": vertices, "source_face": read_array(f, "source_face", path, (n,), "iu")}
+            data |= {k: read_array(f, k, path, (n, 3), "f") for k in ("source_bary", "source_points", "displacement")}
+            data |= {"fmap": read_array(f, "fmap", path, (None, None), "f"),
+                     "target_to_source": read_array(f, "target_to_source", path, (4, 4), "f"),
+                     "affine": read_array(f, "affine", path, (4, 4), "f"),
+                     "allowed": read_array(f, "allowed", path, (None, None), "b")}
+            start, torn, residual = str(f.attrs["start"]), float(f.attrs["torn"]), float(f.attrs["residual"])
+            energies = {str(k): float(v) for k, v in json.loads(f.attrs["energies"]).items()}
             warnings = json.loads(f.attrs.get("warnings", "[]"))
     except MeshError:
         raise
     except Exception as exc:
         raise MeshError(path, f"not a readable map file ({type(exc).__name__})") from None
-    n = len(data["target_vertices"])
-    shapes_ok = (data["target_vertices"].shape == (n, 3) and data["source_face"].shape == (n,)
-                 and data["source_bary"].shape == (n, 3) and data["source_points"].shape == (n, 3)
-                 and data["target_to_source"].shape == (4, 4) and data["fmap"].ndim == 2)
-    if not shapes_ok:
-        raise MeshError(path, "map datasets have inconsistent shapes")
-    if not all(np.all(np.isfinite(data[k])) for k in ("target_vertices", "source_bary", "source_points", "target_to_source")):
+    if not all(np.all(np.isfinite(data[k])) for k in ("target_vertices", "source_bary", "source_points", "fmap",
+                                                        "target_to_source", "affine", "displacement")):
         raise MeshError(path, "map holds non-finite values")
+    if data["source_face"].size and data["source_face"].min() < 0:
+        raise MeshError(path, f"map points at face {int(data['source_face'].min())}")
     return DenseMap(data["target_vertices"].astype(np.float64), data["source_face"].astype(np.int64),
                     data["source_bary"].astype(np.float64), data["source_points"].astype(np.float64),
                     data["fmap"].astype(np.float64), data["target_to_source"].astype(np.float64), start, torn,
-                    [str(w) for w in warnings])
+                    data["affine"].astype(np.float64), data["displacement"].astype(np.float64), data["allowed"],
+                    energies, residual, [str(w) for w in warnings] if isinstance(warnings, list) else [])
 
 
 def settings_attrs(settings: MapSettings) -> dict:

@@ -25,6 +25,7 @@ from .atomic import write_json_atomic
 from .errors import MeshError
 
 from .mesh_io import load_mesh, save_glb
+from .provenance import make_record
 
 from .meshdata import Mesh
 from .mesh import normalization_transform, transformed
@@ -151,6 +152,104 @@ def rotated_bend(mesh: Mesh, angle_deg: float = 30.0, max_deg: float = 180.0, se
     """`bend`, then `small_rotation` by up to `max_deg`: a deformed target in another orientation,
     to compare with the same bend unrotated."""
     return small_rotation(bend(mesh, angle_deg), max_deg, seed)
+
+
+# ---------------------------------------------------------------------------------------------
+# part-wise deformations: species differences, in the canonical frame (+Y up, facing +Z)
+#
+# Each stretches one part by `factor` and leaves the rest, blended over a band of `blend` (share of the
+# longest side) by a softplus, so the map is smooth and its derivative along the stretched axis stays
+# between 1 and `factor`: monotonic, so the surface cannot fold. The texture rides along, so the
+# ground truth is exact. The mesh must face +Z with +Y up (the collection's canonical rotations).
+
+X, Y, Z = 0, 1, 2
+
+
+def _ramp(d: np.ndarray, width: float) -> np.ndarray:
+    """softplus(d / width) * width: 0 well below 0, d well above, smooth between."""
+    return width * np.logaddexp(0.0, d / width)
+
+
+def _stretch_beyond(v: np.ndarray, axis: int, level: float, direction: float, factor: float, blend: float) -> np.ndarray:
+    """Points beyond `level` along `direction` * `axis` moved so that their distance past it grows by `factor`."""
+    if not 0.2 < factor < 5:
+        raise ValueError(f"part-wise factor must lie in (0.2, 5), got {factor}")
+    out = v.copy()
+    out[:, axis] += direction * (factor - 1) * _ramp(direction * (v[:, axis] - level), blend)
+    return out
+
+
+def _extent(v: np.ndarray, axis: int) -> tuple[float, float]:
+    return float(v[:, axis].min()), float(v[:, axis].max())
+
+
+def longer_legs(mesh: Mesh, factor: float = 1.6, belly: float = 0.35, blend: float = 0.02) -> Mesh:
+    """Everything below `belly` (share of the height from the bottom) stretched downwards by `factor`."""
+    lo, hi = _extent(mesh.vertices, Y)
+    return _moved(mesh, _stretch_beyond(mesh.vertices, Y, lo + belly * (hi - lo), -1.0, factor, blend))
+
+
+def shorter_tail(mesh: Mesh, factor: float = 1.6, base: float = 0.25, blend: float = 0.02) -> Mesh:
+    """Everything behind `base` (share of the length from the back) pressed forwards to 1 / `factor` of its length."""
+    lo, hi = _extent(mesh.vertices, Z)
+    return _moved(mesh, _stretch_beyond(mesh.vertices, Z, lo + base * (hi - lo), -1.0, 1.0 / factor, blend))
+
+
+def longer_neck(mesh: Mesh, factor: float = 1.6, base: float = 0.7, blend: float = 0.02) -> Mesh:
+    """Everything in front of `base` (share of the length) pushed forwards and up: the neck's run grows by `factor`."""
+    lo, hi = _extent(mesh.vertices, Z)
+    level = lo + base * (hi - lo)
+    out = _stretch_beyond(mesh.vertices, Z, level, 1.0, factor, blend)
+    out[:, Y] += (out[:, Z] - mesh.vertices[:, Z])  # as far up as forwards: the neck rises at 45 degrees
+    return _moved(mesh, out)
+
+
+def fatter_body(mesh: Mesh, factor: float = 1.5, blend: float = 0.1) -> Mesh:
+    """The body widened by `factor` (lateral, +X) in its middle, back to its own width towards both ends."""
+    if not 1 <= factor < 5:
+        raise ValueError(f"fatter_body factor must lie in [1, 5), got {factor}")
+    v = mesh.vertices
+    lo, hi = _extent(v, Z)
+    middle = 1 / (1 + np.exp(-((v[:, Z] - lo) / (hi - lo) - 0.2) / blend)) / (1 + np.exp(((v[:, Z] - lo) / (hi - lo) - 0.8) / blend))
+    out = v.copy()
+    centre = (v[:, X].min() + v[:, X].max()) / 2
+    out[:, X] = centre + (v[:, X] - centre) * (1 + (factor - 1) * middle)
+    return _moved(mesh, out)
+
+
+def larger_head(mesh: Mesh, factor: float = 1.4, head: float = 0.25, blend: float = 0.03, axis: int = Z) -> Mesh:
+    """The last `head` share along +`axis` (the front; +Y for a standing humanoid) scaled by `factor` about
+    its own centre, blended into the body over `blend`."""
+    if not 1 <= factor < 3:
+        raise ValueError(f"larger_head factor must lie in [1, 3), got {factor}")
+    v = mesh.vertices
+    lo, hi = _extent(v, axis)
+    level = hi - head * (hi - lo)
+    weight = 1 / (1 + np.exp(-(v[:, axis] - level) / (blend * (hi - lo))))
+    part = v[v[:, axis] >= level]
+    centre = (part.min(axis=0) + part.max(axis=0)) / 2
+    centre[axis] = level  # grows away from the neck, not into the body
+    return _moved(mesh, centre + (v - centre) * (1 + (factor - 1) * weight[:, None]))
+
+
+# The part-wise deformations, and the categories whose body plan has that part.
+PARTWISE = {
+    "legs": (longer_legs, ("quadrupeds", "humanoids")),
+    "neck": (longer_neck, ("quadrupeds", "birds")),
+    "fat": (fatter_body, ("quadrupeds", "fish", "birds", "humanoids")),
+    "tail": (shorter_tail, ("quadrupeds", "fish", "birds")),
+    "head": (larger_head, ("quadrupeds", "fish", "birds")),
+    "head_up": (lambda mesh, factor=1.4: larger_head(mesh, factor, head=0.15, axis=Y), ("humanoids",)),
+}
+
+
+def folds(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> float:
+    """Share of faces whose orientation a deformation flips (0 for a map that cannot fold)."""
+    def normals(v):
+        tri = v[faces]
+        return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(normals(before), axis=1) > 1e-12
+    return float(np.mean(((normals(before) * normals(after)).sum(axis=1) < 0)[area]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -329,6 +428,17 @@ def remesh(mesh: Mesh, seed: int = 0, target_faces: int | None = None, face_rati
 # ---------------------------------------------------------------------------------------------
 # benchmark generation
 
+def turn(mesh: Mesh, angle_deg: float = 150.0, axis=(0.3, 1.0, 0.2)) -> Mesh:
+    """A rigid rotation by `angle_deg` about a fixed oblique axis through the box centre: `turn10` and
+    `turn150` are twins that differ only in how far the target is turned."""
+    a = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    angle = np.radians(angle_deg)
+    rot = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+    centre, _ = _bbox(mesh.vertices)
+    return _moved(mesh, (mesh.vertices - centre) @ rot.T + centre)
+
+
 DEFORMATIONS = {
     "aniso": anisotropic_scale,
     "warp": smooth_warp,
@@ -336,6 +446,9 @@ DEFORMATIONS = {
     "remesh": remesh,
     "rotate": small_rotation,
     "bend_rotate": rotated_bend,
+    "turn10": lambda mesh, angle_deg=10.0: turn(mesh, angle_deg),
+    "turn150": lambda mesh, angle_deg=150.0: turn(mesh, angle_deg),
+    **{name: fn for name, (fn, _) in PARTWISE.items()},
 }
 
 
@@ -414,8 +527,10 @@ def make_benchmark(config: dict, out_dir) -> list[dict]:
         for deformation in deformations:
             target = renormalize(DEFORMATIONS[deformation](source, **params[deformation]))
             gt, bare = f"{name}__{deformation}.glb", f"{name}__{deformation}_bare.glb"
-            save_glb(target, out_dir / gt)
-            save_glb(target.bare(), out_dir / bare)
+            record = make_record("make-benchmark", Path(path).name, {"deformation": deformation, **params[deformation]},
+                                 method=deformation)
+            save_glb(target, out_dir / gt, record)
+            save_glb(target.bare(), out_dir / bare, record)
             rows.append(
                 {"name": name, "source": str(path), "deformation": deformation, "gt": gt, "bare": bare,
                  "params": params[deformation]}

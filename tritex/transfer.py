@@ -27,11 +27,11 @@ from .bake import bake_texture, bake_vertex_colors, export_glb
 from .features import FeatureConfig, extract_features, extract_to_file
 from .features.pca import PCA
 from .features.store import FeatureFile, read_features
-from .errors import MeshError
+from .errors import CheckpointError, MeshError
 from .mesh_io import load_mesh
 from .meshdata import Mesh
 from .model import ModelConfig, TriTexNet
-from .checkpoint import load_checkpoint
+from .checkpoint import REGENERATE, check_state, load_checkpoint
 from .device import pick_device
 from .nn_reference import NN_SAMPLES, reference_colours, source_colours, surface_samples
 from .settings import CPU, DEFAULT_PRESET
@@ -63,9 +63,19 @@ class LoadedModel:
 
 
 def load_model(path, device: str = "auto") -> LoadedModel:
+    """A checkpoint made usable, every part checked before the network is built: the file's structure
+    (`load_checkpoint`), then its weights against a network of its config built on PyTorch's meta
+    device, which allocates nothing, so a config asking for a network the file does not hold costs nothing."""
     ckpt = load_checkpoint(path)
+    try:
+        cfg = ModelConfig.from_dict(ckpt["model_config"])
+    except ValueError as exc:
+        raise CheckpointError(path, f"malformed model checkpoint: model_config: {exc}; {REGENERATE}") from None
+    with torch.device("meta"):
+        expected = TriTexNet(cfg).state_dict()
+    check_state(path, ckpt["model_state"], expected)
     dev = pick_device(device)
-    net = TriTexNet(ModelConfig.from_dict(ckpt["model_config"])).to(dev)
+    net = TriTexNet(cfg).to(dev)
     net.load_state_dict(ckpt["model_state"])
     net.eval()
     return LoadedModel(str(path), ckpt, net, PCA.from_dict(ckpt["pca"]), dev)
@@ -127,6 +137,32 @@ def source_point_colours(model: LoadedModel, source: "SourceAsset | None"):
     return lambda points: colors[tree.query(np.asarray(points, np.float64))[1]]
 
 
+def nearest_rows(reference: np.ndarray, queries: np.ndarray, chunk: int = 1024, candidates: int = 4) -> np.ndarray:
+    """Index of each query's nearest reference row, exact in float64.
+
+    A k-d tree is slow in feature space's tens of dimensions (74 s for the nn of a 5k-face pair, 33k
+    samples a side; 12 s here, both on one loaded AMD EPYC core): distances come from one matrix product
+    per chunk of queries, in float32, and the few nearest candidates are then compared in float64, so
+    rounding does not pick a farther row.
+    """
+    import torch
+
+    reference = np.asarray(reference, np.float32)
+    queries = np.asarray(queries, np.float32)
+    k = min(candidates, len(reference))
+    ref = torch.from_numpy(reference)
+    squared = (ref * ref).sum(dim=1)
+    out = np.empty(len(queries), np.int64)
+    for start in range(0, len(queries), chunk):
+        block = queries[start:start + chunk]
+        approx = torch.addmm(squared[None, :], torch.from_numpy(block), ref.T, alpha=-2.0)
+        near = torch.topk(approx, k, dim=1, largest=False).indices.numpy()
+        exact = ((reference[near].astype(np.float64) - block[:, None, :].astype(np.float64)) ** 2).sum(axis=2)
+        order = np.lexsort((near, exact), axis=1)[:, 0]  # nearest; the lower index on a tie, as a k-d tree
+        out[start:start + chunk] = near[np.arange(len(block)), order]
+    return out
+
+
 def nearest_in_features(reference: dict, target_features: np.ndarray, features: FeatureFile):
     """Each query point takes the colour of the reference sample nearest in feature space.
 
@@ -135,13 +171,12 @@ def nearest_in_features(reference: dict, target_features: np.ndarray, features: 
     """
     from scipy.spatial import cKDTree
 
-    source_tree = cKDTree(np.asarray(reference["features"], np.float32))
     source_colors = np.asarray(reference["colors"], np.float32)
     points, feats = surface_samples(
         np.asarray(features.vertices, np.float64), np.asarray(features.faces, np.int64),
         np.asarray(target_features, np.float32), int(reference.get("samples", 0)), int(reference.get("seed", 0)),
     )
-    sample_colors = source_colors[source_tree.query(feats)[1]]
+    sample_colors = source_colors[nearest_rows(np.asarray(reference["features"], np.float32), feats)]
     geometry_tree = cKDTree(points)
 
     def color_fn(query: np.ndarray) -> np.ndarray:
@@ -261,69 +296,71 @@ def _warn(message: str) -> None:
 
 def correspondence(source: FeatureFile, target: FeatureFile, source_path="<source>", target_path="<target>", settings=None):
     """The dense map of `target` onto `source` from their feature files (`tritex.correspond`)."""
-    from .correspond import MapSettings, descriptors, fit_map
+    from .correspond import MapSettings, descriptors, fit_map, unmappable
 
     for key in ("backend", "config_hash"):
         if str(source.attrs.get(key)) != str(target.attrs.get(key)):
             raise MeshError(target_path, f"features were made with {key}={target.attrs.get(key)!r} but the source's "
                                          f"({source_path}) with {source.attrs.get(key)!r}; recompute them with the same settings")
     src_spec, tgt_spec = source.require_spectral(source_path), target.require_spectral(target_path)
+    for spectral, path in ((src_spec, source_path), (tgt_spec, target_path)):
+        problem = unmappable(spectral.coverage, spectral.shells)
+        if problem:  # found before minutes of fitting, and before a collapsed alignment fails without a name
+            raise MeshError(path, problem)
     dense = fit_map(src_spec, descriptors(source.features, source.channels, src_spec),
-                    tgt_spec, descriptors(target.features, target.channels, tgt_spec), settings or MapSettings())
-    if tgt_spec.shells > 1:
-        dense.warnings.append(
-            f"the target has {tgt_spec.shells} separate pieces; the map covers the largest "
-            f"({100 * tgt_spec.coverage:.0f}% of the area), the others take the nn colour on the target aligned to the source")
+                    tgt_spec, descriptors(target.features, target.channels, tgt_spec),
+                    (source.vertices, source.faces), (target.vertices, target.faces), settings or MapSettings())
     for w in dense.warnings:
         _warn(f"{target_path}: {w}")
     return dense
 
 
-def mapped_points(dense, features: FeatureFile, points: np.ndarray) -> np.ndarray:
-    """Source points (normalized source frame) for points on the target (its normalized frame).
+class MapLookup:
+    """Points of a target (its normalized frame) -> the points of the full-resolution source they map to.
 
-    Points on the mapped shell are pulled back through the map; points on other target pieces
-    (eyes, fins as separate shells) take the map's similarity alignment, so they land on the
-    nearest source surface.
+    A point moves with the target's registration onto the source (`tritex.correspond.deformed_points`)
+    and takes its closest point on the source pieces its own piece is matched with (`tritex.pieces`).
     """
-    from .correspond import apply, pull_back
-    from .features.spectral import locate
 
-    points = np.asarray(points, np.float64)
-    mapped = apply(dense.target_to_source, points)
-    if len(points):
-        on_shell = features.spectral.shell_faces[locate(features.vertices, features.faces, points)[0]]
-        mapped[on_shell] = pull_back(dense, features.spectral, points[on_shell])
-    return mapped
+    def __init__(self, dense, source: SourceAsset, features: FeatureFile):
+        from .features.spectral import locate
+        from .pieces import piece_labels
+
+        self.dense, self.source, self.features = dense, source, features
+        self.target_piece, _ = piece_labels(features.vertices, features.faces)
+        source_piece, _ = piece_labels(source.features.vertices, source.features.faces)
+        centres = source.mesh.vertices[source.mesh.faces].mean(axis=1)  # full-resolution faces -> feature-mesh pieces
+        self.face_piece = source_piece[locate(source.features.vertices, source.features.faces, centres)[0]]
+
+    def surface(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(face, barycentrics) on the full-resolution source for each target point."""
+        from .correspond import deformed_points
+        from .features.spectral import locate
+        from .pieces import closest_on_pieces
+
+        points = np.asarray(points, np.float64)
+        if not len(points):
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+        moved = deformed_points(self.dense, self.features.spectral, points)
+        piece = self.target_piece[locate(self.features.vertices, self.features.faces, points)[0]]
+        return closest_on_pieces(self.source.mesh.vertices, self.source.mesh.faces, self.face_piece, moved, piece,
+                                 self.dense.allowed)
+
+    def points(self, points: np.ndarray) -> np.ndarray:
+        face, bary = self.surface(points)
+        mesh = self.source.mesh
+        return np.einsum("nk,nkd->nd", bary, mesh.vertices[mesh.faces[face]])
 
 
 def fmap_field(source: SourceAsset, features: FeatureFile, dense):
-    """Query points pulled back through the map onto the full-resolution source, which gives their texel.
-
-    A target of several pieces is mapped on its largest; points on the others (arms, eyes, fins
-    as separate shells) take the nn baseline, on the target aligned to the source's frame by the
-    map's similarity fit. (Taking the source texel nearest the aligned point instead was
-    measured worse on the bent Kenney character, whose arms pass near its body.)
-    """
-    from .features.spectral import locate
+    """Each query point takes the source's own texel where the map sends it (`MapLookup`)."""
     from .render import albedo
 
-    shell = features.spectral.shell_faces
-    off_shell = None
-    if not shell.all():
-        cfg = feature_config_from_settings(source.features.attrs, source.path, "cpu")
-        aligned, transform = aligned_target(features, dense, cfg)
-        off_shell = in_source_frame(source_nn_field(source, aligned), transform)
+    lookup = MapLookup(dense, source, features)
 
     def color_fn(points: np.ndarray) -> np.ndarray:
-        points = np.asarray(points, np.float64)
-        face, bary = locate(source.mesh.vertices, source.mesh.faces, mapped_points(dense, features, points))
-        colours = albedo(source.mesh, face, bary).astype(np.float32)
-        if off_shell is not None and len(points):
-            outside = ~shell[locate(features.vertices, features.faces, points)[0]]
-            if outside.any():
-                colours[outside] = off_shell(points[outside])
-        return colours
+        face, bary = lookup.surface(points)
+        return albedo(source.mesh, face, bary).astype(np.float32)
 
     return color_fn
 
@@ -402,13 +439,19 @@ def load_dense_map(map_h5, source: SourceAsset | None, features: FeatureFile):
     """A saved map, checked against the spectra it claims to connect."""
     from .correspond import read_map
 
-    dense = read_map(map_h5)
     target = features.spectral
-    if target is None or len(dense.target_vertices) != len(target.vertices):
-        raise MeshError(map_h5, "the map was made for another target mesh; recompute it with `tritex correspond`")
-    if source is not None and source.features.spectral is not None:
-        if dense.source_face.size and dense.source_face.max() >= len(source.features.spectral.faces):
-            raise MeshError(map_h5, "the map points at faces the source does not have; recompute it with `tritex correspond`")
+    if target is None:
+        raise MeshError(map_h5, "the target's feature file has no spectrum, so no map fits it; recompute both with `tritex features`")
+    dense = read_map(map_h5, len(target.vertices))
+    if source is not None and dense.source_face.size and dense.source_face.max() >= len(source.features.faces):
+        raise MeshError(map_h5, "the map points at faces the source does not have; recompute it with `tritex correspond`")
+    if source is not None:
+        from .pieces import piece_labels
+
+        pieces = (piece_labels(features.vertices, features.faces)[1], piece_labels(source.features.vertices, source.features.faces)[1])
+        if dense.allowed.shape != pieces:
+            raise MeshError(map_h5, f"the map matches {dense.allowed.shape[0]} target and {dense.allowed.shape[1]} source "
+                                    f"pieces, the feature files have {pieces[0]} and {pieces[1]}; recompute it with `tritex correspond`")
     return dense
 
 
@@ -425,40 +468,82 @@ def transfer_one(
     align: str = "none",
     map_h5=None,
     map_out=None,
+    label=None,
 ) -> Mesh:
     """Colour one prepared target and write it as GLB in the target's original frame.
 
     `source` (the prepared source) serves nn without a model, fmap, and `align="auto"`;
     `map_h5` is a saved correspondence (else it is computed when needed), `map_out` saves it.
+    `label` is the file messages name (default `features_h5`; a raw target's own file, whose
+    features live in a temporary folder).
     """
+    from .correspond import unmappable
+
     if align not in ALIGN_MODES:
         raise ValueError(f"unknown align mode {align!r}; choose one of {', '.join(ALIGN_MODES)}")
+    label = features_h5 if label is None else label
     features = read_features(features_h5)
     if model is not None:
-        check_features_match(model, features, features_h5)
+        check_features_match(model, features, label)
     mesh = load_mesh(normalized_glb)
     to_original = read_frame(frame_json) if frame_json else None
     wants_map = method == "fmap" or (align == "auto" and source is not None)
-    dense = None
+    dense, no_map = None, NO_MAP
     if map_h5:
         dense = load_dense_map(map_h5, source, features)
     elif wants_map and source is not None and source.features.spectral is not None and features.spectral is not None:
-        dense = correspondence(source.features, features, source.path, features_h5)
+        problem = unmappable(features.spectral.coverage, features.spectral.shells) if method != "fmap" else None
+        if problem:  # only aligning: the transfer goes on in the target's own frame
+            no_map = f"cannot align: {problem}"
+        else:
+            dense = correspondence(source.features, features, source.path, label)
     if map_out and dense is not None:
         from .correspond import write_map
 
         write_map(map_out, dense)
+    field = target_field(model, features, method, palette, source, align, dense, label, no_map)
+    baked = bake(mesh, field, settings)
+    export_glb(baked, out_glb, to_original, transfer_record(model, source, features, method, palette, align, settings))
+    return baked
+
+
+NO_MAP = "no correspondence to align with (needs the source's feature file and both spectra)"
+
+
+def target_field(model: LoadedModel | None, features: FeatureFile, method: str, palette: str, source: SourceAsset | None,
+                 align: str, dense, path="<target>", no_map: str = NO_MAP):
+    """The colour field a transfer bakes: points of the target's normalized frame -> display colours,
+    the target first aligned to the source's frame where `align` is "auto" (network, nn)."""
     transform = None
     if align == "auto" and method != "fmap":
         if dense is None:
-            _warn(f"{features_h5}: no correspondence to align with (needs the source's feature file and both spectra); "
-                  "transferring in the target's own frame")
+            _warn(f"{path}: {no_map}; transferring in the target's own frame")
         else:
             features, transform = aligned_target(features, dense, feature_config_for(model, source))
-    field = colour_field(model, features, method, palette, source, dense, features_h5)
-    baked = bake(mesh, in_source_frame(field, transform), settings)
-    export_glb(baked, out_glb, to_original)
-    return baked
+    return in_source_frame(colour_field(model, features, method, palette, source, dense, path), transform)
+
+
+def transfer_record(model: LoadedModel | None, source: SourceAsset | None, features: FeatureFile, method: str,
+                    palette: str, align: str, settings: BakeSettings) -> dict:
+    """The provenance of one transfer (`tritex.provenance`): its method, its source, and a hash of the
+    settings that shaped it, only those the method uses (fmap neither aligns nor snaps)."""
+    from dataclasses import asdict
+
+    from .provenance import make_record
+
+    uses_model = method == "network" or (method == "nn" and source is None)
+    snaps = method == "network" and model_head(model) == "colour"
+    shaped = {
+        "method": method,
+        "align": align if method != "fmap" else "none",
+        "palette": palette if snaps else None,
+        "bake": asdict(settings),
+        "model": model.checkpoint.get("settings_hash") if uses_model else None,
+        "source_features": source.features.attrs.get("config_hash") if source is not None else None,
+        "target_features": features.attrs.get("config_hash"),
+    }
+    name = Path(source.path).stem if source is not None else Path(model.path).stem
+    return make_record("transfer", name, shaped, method=method)
 
 
 def feature_config_from_settings(attrs: dict, path, device: str) -> FeatureConfig:
@@ -496,12 +581,17 @@ def prepare_raw(target, folder: Path, faces: int, fcfg: FeatureConfig) -> tuple[
 
 def transfer_raw(model: LoadedModel | None, target, out_glb, method: str = "network", settings: BakeSettings = BakeSettings(),
                  palette: str = "none", source: SourceAsset | None = None, align: str = "none", preset: str = DEFAULT_PRESET) -> Mesh:
-    """The whole per-target chain for a raw file: normalize, simplify, features, field, bake, export."""
-    from .config import resolve
+    """The whole per-target chain for a raw file: normalize, simplify, features, field, bake, export.
 
+    fmap refuses a target it cannot map before the chain runs (`correspond.check_mappable_file`)."""
+    from .config import resolve
+    from .correspond import check_mappable_file
+
+    if method == "fmap":
+        check_mappable_file(target)
     preset = model.checkpoint.get("preset", preset) if model is not None else preset
     faces = resolve({"preset": preset})["simplify"]["faces"]
     fcfg = feature_config_for(model, source)
     with tempfile.TemporaryDirectory(prefix="tritex-transfer-") as tmp:
         prepared = prepare_raw(target, Path(tmp), faces, fcfg)
-        return transfer_one(model, *prepared, out_glb, method, settings, palette, source, align)
+        return transfer_one(model, *prepared, out_glb, method, settings, palette, source, align, label=str(target))

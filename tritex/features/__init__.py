@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict
 
 import numpy as np
 
 from tritex.meshdata import Mesh
+from tritex.settings import uses_views
 
-from .feature_config import FeatureConfig
+from .feature_config import FeatureConfig, effective_settings
 from .weights import DIFF3F_SUBFOLDERS, WEIGHT_SOURCES, MissingWeightsError, weights_dir
 
 
@@ -61,7 +61,7 @@ def _diff3f(mesh: Mesh, cfg: FeatureConfig) -> np.ndarray:
 # name -> function(mesh, cfg) -> (V, d) float32. Backend modules load on first use, so
 # importing this package pulls in neither torch nor the model libraries.
 REGISTRY = {"geometric": _geometric, "multiview": _multiview, "dino": _dino, "diff3f": _diff3f}
-VIEW_BACKENDS = ("multiview", "dino", "diff3f")
+VIEW_BACKENDS = tuple(name for name in REGISTRY if uses_views([name]))
 
 
 def extract_features(mesh: Mesh, cfg: FeatureConfig | None = None, backends: list[str] | None = None,
@@ -115,10 +115,9 @@ FRAME_CHANNELS = ("normal_x", "normal_y", "normal_z", "x", "y", "z")
 
 
 def settings_json(cfg: FeatureConfig) -> str:
-    """The feature settings stored in each HDF5 file, so a raw target can be described the same way."""
-    d = asdict(cfg)
-    d.pop("device")
-    return json.dumps(d, sort_keys=True, default=list)
+    """The feature settings stored in each HDF5 file, so a raw target can be described the same way
+    (those no backend of `cfg` reads are left out: they take their defaults)."""
+    return json.dumps(effective_settings(cfg), sort_keys=True, default=list)
 
 
 def spectrum_or_warning(mesh: Mesh, cfg: FeatureConfig, label: str):
@@ -153,12 +152,8 @@ def extract_to_file(mesh: Mesh, cfg: FeatureConfig, out, label: str = "<mesh>") 
 
 
 def config_hash(cfg: FeatureConfig, backends: list[str] | None = None) -> str:
-    """Stable 16-hex-digit hash of every setting that can change the features (not `device`)."""
-    settings = asdict(cfg)
-    settings.pop("device")
-    if backends is not None:
-        settings["backends"] = list(backends)
-    blob = json.dumps(settings, sort_keys=True, default=list)
+    """Stable 16-hex-digit hash of every setting that can change the features (`effective_settings`)."""
+    blob = json.dumps(effective_settings(cfg, backends), sort_keys=True, default=list)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
-from ..settings import CPU, DEFAULT_SEED
+from ..settings import CPU, DEFAULT_SEED, uses_views, weight_keys
 
 
 @dataclass
@@ -47,3 +47,23 @@ class FeatureConfig:
     prompt: str = "a 3d model"
     prompt_suffix: str = ", best quality, highly detailed, photorealistic, photo"
     negative_prompt: str = "lowres, low quality, monochrome, watermark"
+
+
+# Read only by the backends that render views (`tritex.settings.FEATURE_BACKENDS`).
+VIEW_FIELDS = ("views", "view_size", "fov_deg", "view_margin", "filter_sigmas", "batch_size", "diff3f_size",
+               "diff3f_steps", "diff3f_guidance", "diff3f_up_block", "diff3f_feature_steps", "diff3f_feature_step",
+               "diff3f_dino_size", "diff3f_controlnet_scale", "prompt", "prompt_suffix", "negative_prompt")
+
+
+def effective_settings(cfg: FeatureConfig, backends: list[str] | None = None) -> dict:
+    """The settings that can change features made with `cfg`: the view settings only with a backend that
+    renders views, only the weights a backend loads, never the device. Two configs that differ
+    elsewhere make identical feature files."""
+    names = list(cfg.backends if backends is None else backends)
+    out = asdict(cfg) | {"backends": names}
+    out.pop("device")
+    out["weights"] = {k: v for k, v in sorted(cfg.weights.items()) if k in weight_keys(names)}
+    if not uses_views(names):
+        for name in VIEW_FIELDS:
+            out.pop(name)
+    return out

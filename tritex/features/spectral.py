@@ -51,7 +51,7 @@ class Spectral:
         return np.einsum("nk,nkd->nd", self.weights, values[self.parent])
 
 
-def _components(n: int, faces: np.ndarray) -> np.ndarray:
+def components(n: int, faces: np.ndarray) -> np.ndarray:
     """Connected component label of every vertex (through shared faces)."""
     from scipy.sparse.csgraph import connected_components
 
@@ -66,21 +66,38 @@ def _face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
+def _shells(vertices, faces):
+    """(welded vertices, welded faces, vertex -> welded index, shell of each welded vertex, area of each shell,
+    shell of each welded face) of a mesh welded at seams."""
+    welded, wfaces, index = weld(vertices, faces)
+    label = components(len(welded), wfaces)
+    face_label = label[wfaces[:, 0]]
+    per_shell = np.bincount(face_label, weights=_face_areas(welded, wfaces), minlength=label.max() + 1)
+    return welded, wfaces, index, label, per_shell, face_label
+
+
+def largest_shell(vertices, faces) -> tuple[float, int]:
+    """(share of the area its largest connected piece covers, number of pieces) of a mesh welded at seams:
+    what a correspondence maps (`spectral_mesh`), found without solving anything."""
+    if len(vertices) == 0 or len(faces) == 0:
+        return 0.0, 0
+    _, wfaces, _, _, per_shell, face_label = _shells(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+    if len(wfaces) == 0:
+        return 0.0, 0
+    return float(per_shell.max() / max(per_shell.sum(), 1e-300)), int(np.count_nonzero(np.bincount(face_label) > 0))
+
+
 def spectral_mesh(vertices, faces, min_vertices: int = 3000):
     """(vertices, faces, shell_faces, refined, coverage, shells) of the spectral mesh; see the module docstring."""
     import trimesh
 
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
-    welded, wfaces, index = weld(vertices, faces)
-    label = _components(len(welded), wfaces)
-    area = _face_areas(welded, wfaces)
-    face_label = label[wfaces[:, 0]]
-    per_shell = np.bincount(face_label, weights=area, minlength=label.max() + 1)
+    welded, wfaces, index, label, per_shell, face_label = _shells(vertices, faces)
     main = int(np.argmax(per_shell))
     keep = face_label == main
     shells = int(np.count_nonzero(np.bincount(face_label) > 0))
-    coverage = float(per_shell[main] / max(area.sum(), 1e-300))
+    coverage = float(per_shell[main] / max(per_shell.sum(), 1e-300))
     # Feature-mesh faces in the main shell (the feature mesh's faces map 1:1 to welded faces
     # except the degenerate ones the weld drops, which belong to no shell).
     file_label = label[index[faces[:, 0]]]
@@ -159,38 +176,40 @@ def write_spectral(h5file, spectral: Spectral) -> None:
     g.attrs["shells"] = int(spectral.shells)
 
 
-def read_spectral(h5file, n_vertices: int, n_faces: int) -> Spectral | None:
+def read_spectral(h5file, n_vertices: int, n_faces: int, path="<feature file>") -> Spectral | None:
     """The `spectral` group of an open feature file, checked for consistency; None when absent.
 
-    Raises ValueError (the caller names the file) on shapes that do not fit together or
-    indices that point outside the feature mesh.
+    Each dataset is read only once its shape fits the spectral vertex count, the eigenvalue count
+    or the feature mesh's `n_faces` (`tritex.safe_hdf5.read_array`, MeshError naming `path`).
+    Raises ValueError (the caller names the file) on indices that point outside the feature mesh
+    and other values that do not fit together.
     """
+    from tritex.safe_hdf5 import read_array
+
     if SPECTRAL_GROUP not in h5file:
         return None
     g = h5file[SPECTRAL_GROUP]
+
+    def read(name, shape, kinds="f"):
+        return read_array(h5file, f"{SPECTRAL_GROUP}/{name}", path, shape, kinds)
+
+    vertices = np.asarray(read("vertices", (None, 3)), np.float64)
+    n = len(vertices)
+    faces = np.asarray(read("faces", (None, 3), "iu"), np.int64)
+    evals = np.asarray(read("eigenvalues", (None,)), np.float64)
+    evecs = np.asarray(read("eigenvectors", (n, len(evals))), np.float64)
+    areas = np.asarray(read("areas", (n,)), np.float64)
+    parent = np.asarray(read("parent", (n, 3), "iu"), np.int64)
+    weights = np.asarray(read("weights", (n, 3)), np.float64)
+    shell_faces = np.asarray(read("shell_faces", (n_faces,), "biu"), bool)
     try:
-        vertices = np.asarray(g["vertices"][()], np.float64)
-        faces = np.asarray(g["faces"][()], np.int64)
-        evals = np.asarray(g["eigenvalues"][()], np.float64)
-        evecs = np.asarray(g["eigenvectors"][()], np.float64)
-        areas = np.asarray(g["areas"][()], np.float64)
-        parent = np.asarray(g["parent"][()], np.int64)
-        weights = np.asarray(g["weights"][()], np.float64)
-        shell_faces = np.asarray(g["shell_faces"][()], bool)
         refined, coverage, shells = int(g.attrs["refined"]), float(g.attrs["coverage"]), int(g.attrs["shells"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"spectral group is incomplete ({type(exc).__name__}: {exc})") from None
-    n = len(vertices)
     checks = [
-        (vertices.ndim == 2 and vertices.shape[1] == 3, "vertices are not (n, 3)"),
-        (faces.ndim == 2 and faces.shape[1] == 3 and (faces.size == 0 or (faces.min() >= 0 and faces.max() < n)),
-         "faces index outside the spectral vertices"),
-        (evecs.ndim == 2 and evecs.shape == (n, len(evals)), "eigenvectors do not match vertices and eigenvalues"),
-        (areas.shape == (n,) and np.all(areas > 0), "areas are not positive, one per vertex"),
-        (parent.shape == (n, 3) and (parent.size == 0 or (parent.min() >= 0 and parent.max() < n_vertices)),
-         "parent vertices outside the feature mesh"),
-        (weights.shape == (n, 3), "weights are not (n, 3)"),
-        (shell_faces.shape == (n_faces,), "shell_faces does not match the feature mesh's faces"),
+        (faces.size == 0 or (faces.min() >= 0 and faces.max() < n), "faces index outside the spectral vertices"),
+        (np.all(areas > 0), "areas are not positive, one per vertex"),
+        (parent.size == 0 or (parent.min() >= 0 and parent.max() < n_vertices), "parent vertices outside the feature mesh"),
         (all(np.all(np.isfinite(a)) for a in (vertices, evals, evecs, weights)), "non-finite values"),
     ]
     for ok, problem in checks:

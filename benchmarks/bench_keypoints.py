@@ -1,0 +1,273 @@
+"""Cross-instance maps, measured: where each target keypoint comes from, for every method and every pair.
+
+Every mesh of resources/meshes is prepared in its canonical frame as the workflow prepares an asset
+(normalize with its rotation from resources/meshes/keypoints.yaml, simplify, geometric features with
+the spectrum). For every ordered pair of meshes of one category (every mesh is textured or coloured,
+so both directions count), the source is position-coded (`tritex.probe`: linear RGB = its normalized
+coordinates) and transferred by each method to the target; the colour at each target keypoint decodes
+to a source point, scored against the source's keypoint of the same name.
+Methods:
+  fmap           the dense correspondence (`tritex transfer --method fmap`), the preset's default
+  spectral map   the map's first step alone (the functional map's precise images, before the
+                 registration, the starts and the pieces): what fmap was before the cross-instance issue
+  nn             nearest source sample in feature space (`--method nn`), in the canonical frame both meshes
+                 are prepared in (`--align none`): the automatic alignment re-extracts the target's
+                 features, 60-140 s a pair here, so it is the optional method "nn aligned"
+  nearest point  each target point takes the source surface point nearest to it in the canonical frame
+  fmap via the category  fmap through one intermediate mesh m (t -> m -> s) where both of its maps fit
+                 better than the direct one by the registration's residual, else the direct map; the
+                 best intermediate by the keypoints themselves (an oracle) is recorded beside it
+Scores per pair: PCK at 5 % and 10 % of the longest side, mean keypoint error, swaps (a keypoint decoded
+more than 30 % of the longest side from its partner); means over the pairs of a category, then over the
+categories. The colour fields are evaluated at the keypoints directly (what a bake samples, without the
+texture's 8-bit quantisation; `tests/test_probe.py` decodes a baked GLB too).
+
+Run: .venv/bin/python benchmarks/bench_keypoints.py [--categories fish ...] [--methods fmap nn "nearest point"]
+Writes results/bench/keypoints.md, keypoints_pairs.csv and benchmarks/results/keypoints.json. Prepared meshes
+are cached under the work folder, keyed by a hash of the code that makes them.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+METHODS = ("fmap", "spectral map", "nn", "nearest point", "nn aligned")
+DEFAULT_METHODS = METHODS[:4]
+GOALS = {"pck10": 0.9}
+PAIR_MODULES = common.PREPARE_MODULES + ["tritex.transfer", "tritex.correspond", "tritex.register", "tritex.pieces",
+                                         "tritex.probe"]
+
+
+def load_collection() -> dict[str, dict]:
+    import yaml
+
+    return yaml.safe_load((common.MESHES / "keypoints.yaml").read_text())
+
+
+def prepare(name: str, entry: dict, work: Path, faces: int, fcfg) -> tuple[Path, Path, Path]:
+    """normalize (canonical rotation), simplify and features of one mesh: (normalized GLB, features, frame JSON)."""
+    from tritex.features import extract_to_file
+    from tritex.mesh import normalize_file, simplify_file
+
+    folder = work / name / common.cache_key({"file": entry["file"], "rotate_y": entry["rotate_y"], "faces": faces,
+                                             "features": repr(fcfg)}, common.PREPARE_MODULES)
+    done = (folder / "n.glb", folder / "f.h5", folder / "n.json")
+    if not all(p.exists() for p in done):
+        folder.mkdir(parents=True, exist_ok=True)
+        normalize_file(common.MESHES / entry["file"], done[0], done[2], (0.0, float(entry["rotate_y"]), 0.0))
+        extract_to_file(simplify_file(done[0], folder / "s.glb", faces), fcfg, done[1], name)
+    return done
+
+
+def decoded_keypoints(method: str, source, target_features, dense, keypoints: dict) -> dict:
+    """Each target keypoint's decoded source point under `method` (the source is position-coded)."""
+    import numpy as np
+
+    from tritex.features.spectral import locate
+    from tritex.probe import decoded
+    from tritex.transfer import target_field
+
+    names = sorted(keypoints)
+    points = np.array([keypoints[n] for n in names], np.float64)
+    if method == "spectral map":  # step 1 of the map alone: the functional map's precise images, no registration
+        target = target_features.spectral
+        face, bary = locate(target.vertices, target.faces, points)
+        found = np.einsum("nk,nkd->nd", bary, dense.spectral_points[target.faces[face]])
+    elif method == "nearest point":
+        face, bary = locate(source.mesh.vertices, source.mesh.faces, points)
+        found = np.einsum("nk,nkd->nd", bary, source.mesh.vertices[source.mesh.faces[face]])
+    else:
+        align = "auto" if method == "nn aligned" else "none"
+        found = decoded(target_field(None, target_features, method.split()[0], "none", source, align, dense)(points))
+    return dict(zip(names, found))
+
+
+def main(argv=None):
+    p = common.parser(__doc__, "keypoints")
+    p.add_argument("--categories", nargs="+", help="only these categories (default: all)")
+    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=METHODS)
+    a = p.parse_args(argv)
+    common.set_threads(a.threads)
+
+    from tritex.config import resolve
+    from tritex.features import FeatureConfig
+    from tritex.features.store import read_features
+    from tritex.mesh_io import load_mesh
+    from tritex.probe import position_coded
+    from tritex.transfer import SourceAsset
+
+    resolved = resolve({"preset": "cpu"})
+    fcfg = FeatureConfig(backends=resolved["features"]["backend"])
+    work = Path(a.out) / "work" / "keypoints"
+    entries = {n: e for n, e in load_collection().items() if not a.categories or e["category"] in a.categories}
+    if a.quick:
+        first = {}
+        for n, e in sorted(entries.items()):
+            first.setdefault(e["category"], []).append(n)
+        entries = {n: entries[n] for names in first.values() for n in names[:2]}
+    prepared = {n: prepare(n, e, work, resolved["simplify"]["faces"], fcfg) for n, e in sorted(entries.items())}
+    probes = {n: SourceAsset(position_coded(load_mesh(files[0])), read_features(files[1]), str(files[1]))
+              for n, files in prepared.items()}
+
+    rows, seconds, found, residual = [], {m: 0.0 for m in ("map", *a.methods)}, {}, {}
+    for s in sorted(entries):
+        for t in sorted(entries):
+            if s == t or entries[s]["category"] != entries[t]["category"]:
+                continue
+            cached = pair_folder(work, s, t, entries, a.methods)
+            pair = json.loads((cached / "rows.json").read_text()) if (cached / "rows.json").exists() else None
+            if pair is None or "found" not in pair or not (cached / "map.h5").exists():  # else resumed where a run stopped
+                pair = score_pair(s, t, entries, probes, a.methods, cached, pair)
+            rows += [{**r, "via": r.get("via", "")} for r in pair["rows"]]
+            for key, value in pair["seconds"].items():
+                seconds[key] += value
+            found[s, t], residual[s, t] = pair["found"], pair["rows"][0]["residual"]
+
+    routed, oracle = composed_rows(entries, probes, work, found, residual, a.methods, lambda s, t: rows_of(rows, s, t))
+    rows += routed
+    methods = [*a.methods, *([COMPOSED] if routed else [])]
+    summary = summarise(rows, methods)
+    md = "## Cross-instance keypoints\n\n" + common.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3})
+    md += "\n\n### Pairs\n\n" + common.table(rows, digits={"pck5": 2, "pck10": 2, "mean error": 3, "torn": 3, "residual": 4})
+    md += "\n\n" + common.machine_markdown() + "\n"
+    values = {"oracle_path_pck10": oracle, "seconds": seconds, "pairs": len(rows) // max(len(methods), 1),
+              "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"}}
+    common.write_report(a.out, "keypoints", md, {"keypoints_pairs": rows})
+    common.write_results("keypoints", values=values, quick=a.quick, out_dir=a.out,
+                         extra_tables={"summary": summary, "pairs": rows})
+    print(md)
+
+
+def pair_folder(work: Path, s: str, t: str, entries: dict, methods) -> Path:
+    """Where one pair's rows and map are cached, keyed by the code that makes them."""
+    return work / "pairs" / common.cache_key({"source": s, "target": t, "methods": list(methods),
+                                              "entries": [entries[s], entries[t]]}, PAIR_MODULES)
+
+
+def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Path, earlier: dict | None) -> dict:
+    """One pair's map (saved as map.h5 beside its rows, for the maps through the category), every method's
+    scores (kept from `earlier`, a run that saved no map), and fmap's decoded keypoints."""
+    import contextlib
+    import io
+
+    from tritex.correspond import write_map
+    from tritex.probe import keypoint_scores
+    from tritex.transfer import correspondence
+
+    pair_rows, pair_seconds = [], {}
+    start = time.perf_counter()
+    with contextlib.redirect_stderr(io.StringIO()):  # each fallback's warning; the scores say enough
+        dense = correspondence(probes[s].features, probes[t].features, probes[s].path, probes[t].path)
+    pair_seconds["map"] = time.perf_counter() - start
+    decoded_fmap = None
+    for method in (["fmap"] if earlier is not None else methods):  # a resumed pair needs only fmap's points
+        start = time.perf_counter()
+        with contextlib.redirect_stderr(io.StringIO()):
+            points = decoded_keypoints(method, probes[s], probes[t].features, dense, entries[t]["keypoints"])
+        pair_seconds[method] = time.perf_counter() - start
+        decoded_fmap = points if method == "fmap" else decoded_fmap
+        score = keypoint_scores(points, entries[s]["keypoints"])
+        pair_rows.append(score_row(entries[s]["category"], s, t, method, score, dense.start, dense.torn, dense.residual))
+        print(f"{s} -> {t} {method}: pck10 {score['pck10']:.2f}, error {score['mean_error']:.3f}, "
+              f"swaps {' '.join(score['swaps']) or '-'}", flush=True)
+    if earlier is not None:
+        pair_rows, pair_seconds = earlier["rows"], earlier["seconds"]
+    cached.mkdir(parents=True, exist_ok=True)
+    write_map(cached / "map.h5", dense)
+    pair = {"rows": pair_rows, "seconds": pair_seconds, "found": {k: [float(x) for x in v] for k, v in decoded_fmap.items()}}
+    common.write_bytes_atomic(cached / "rows.json", json.dumps(pair).encode())
+    return pair
+
+
+def score_row(category, s, t, method, score, start, torn, residual, via="") -> dict:
+    return {"category": category, "source": s, "target": t, "method": method, "keypoints": score["keypoints"],
+            "pck5": score["pck5"], "pck10": score["pck10"], "mean error": score["mean_error"], "swaps": len(score["swaps"]),
+            "swapped": " ".join(score["swaps"]), "start": start, "torn": torn, "residual": residual, "via": via}
+
+
+def rows_of(rows: list[dict], s: str, t: str) -> dict:
+    return {r["method"]: r for r in rows if r["source"] == s and r["target"] == t}
+
+
+COMPOSED = "fmap via the category"
+
+
+def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual: dict, methods, pair_rows) -> list[dict]:
+    """fmap through one intermediate mesh m of the category (t -> m -> s) where both maps' residuals are below
+    the direct map's (the path of least distortion, a path's distortion its worse map's), the residual being
+    the registration's own fit.
+
+    The target's keypoints decoded on m (the m <- t map) are carried on by the s <- m map. Also printed:
+    what the best intermediate by its keypoints would score (an oracle no user has)."""
+    import contextlib
+    import io
+
+    import numpy as np
+
+    from tritex.probe import decoded, keypoint_scores
+    from tritex.transfer import load_dense_map, target_field
+
+    if "fmap" not in methods:
+        return [], None
+    cache = {}
+    pairs = sorted(found)
+
+    def carried(s, m, t):  # t's keypoints through m onto s
+        key = (s, m)
+        if key not in cache:
+            dense = load_dense_map(pair_folder(work, s, m, entries, methods) / "map.h5", probes[s], probes[m].features)
+            field = target_field(None, probes[m].features, "fmap", "none", probes[s], "none", dense)
+            cache[key] = field
+        names = sorted(found[m, t])
+        with contextlib.redirect_stderr(io.StringIO()):
+            points = decoded(cache[key](np.array([found[m, t][n] for n in names], np.float64)))
+        return dict(zip(names, points))
+
+    out, oracle = [], []
+    for s, t in pairs:
+        direct = pair_rows(s, t)["fmap"]
+        middles = [m for m in entries if m not in (s, t) and (m, t) in found and (s, m) in found]
+        scored = {m: keypoint_scores(carried(s, m, t), entries[s]["keypoints"]) for m in middles}
+        best = min(middles, key=lambda m: max(residual[m, t], residual[s, m]), default=None)
+        if best is not None and max(residual[best, t], residual[s, best]) < residual[s, t]:
+            row = score_row(direct["category"], s, t, COMPOSED, scored[best], direct["start"], direct["torn"],
+                            max(residual[best, t], residual[s, best]), via=best)
+        else:
+            row = dict(direct, method=COMPOSED, via="")
+        out.append(row)
+        oracle.append(max([direct["pck10"], *(sc["pck10"] for sc in scored.values())]))
+        print(f"{s} -> {t} {COMPOSED}: via {row['via'] or '-'}, pck10 {row['pck10']:.2f} (direct {direct['pck10']:.2f})", flush=True)
+    if oracle:
+        print(f"best path by its keypoints (an oracle): mean PCK@10 {np.mean(oracle):.3f} over {len(oracle)} pairs", flush=True)
+    return out, (float(np.mean(oracle)) if oracle else None)
+
+
+def summarise(rows: list[dict], methods) -> list[dict]:
+    """Per category and method: pairs, mean PCK, mean error, pairs with a swap; then the mean over categories."""
+    import numpy as np
+
+    out = []
+    categories = sorted({r["category"] for r in rows})
+    for method in methods:
+        per = []
+        for c in categories:
+            sel = [r for r in rows if r["category"] == c and r["method"] == method]
+            per.append({"category": c, "method": method, "pairs": len(sel),
+                        "pck5": float(np.mean([r["pck5"] for r in sel])), "pck10": float(np.mean([r["pck10"] for r in sel])),
+                        "mean error": float(np.mean([r["mean error"] for r in sel])),
+                        "pairs with a swap": sum(r["swaps"] > 0 for r in sel)})
+        out += per
+        out.append({"category": "ALL (mean of categories)", "method": method, "pairs": sum(r["pairs"] for r in per),
+                    **{k: float(np.mean([r[k] for r in per])) for k in ("pck5", "pck10", "mean error")},
+                    "pairs with a swap": sum(r["pairs with a swap"] for r in per)})
+    return out
+
+
+if __name__ == "__main__":
+    main()
