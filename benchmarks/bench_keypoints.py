@@ -176,6 +176,9 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
         pair_rows.append(score_row(entries[s]["category"], s, t, method, score, dense.start, dense.torn, dense.residual))
         print(f"{s} -> {t} {method}: pck10 {score['pck10']:.2f}, error {score['mean_error']:.3f}, "
               f"swaps {' '.join(score['swaps']) or '-'}", flush=True)
+    if decoded_fmap is None:  # fmap not among the methods: the maps through the category still need its points
+        with contextlib.redirect_stderr(io.StringIO()):
+            decoded_fmap = decoded_keypoints("fmap", probes[s], probes[t].features, dense, entries[t]["keypoints"])
     if earlier is not None:
         pair_rows, pair_seconds = earlier["rows"], earlier["seconds"]
     cached.mkdir(parents=True, exist_ok=True)

@@ -242,6 +242,25 @@ def test_a_file_in_out_that_is_not_an_earlier_result_is_not_replaced(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["shark.glb"] and mine.read_bytes() == before
 
 
+def test_a_result_stays_known_as_ours_until_someone_edits_it(tmp_path):
+    """What a run handed out is recognised by its record, not by the cached transfer behind it, which a
+    later run with another method rewrites even when that run then fails."""
+    from tritex.errors import ConfigError
+    from tritex.oneshot import HANDED_OUT, check_no_foreign_files, record_handed_out
+
+    result, other = tmp_path / "shark.glb", tmp_path / "clownfish.glb"
+    result.write_bytes(b"the fmap result")
+    record_handed_out(tmp_path, [result])
+    check_no_foreign_files(tmp_path, [result, other])  # ours, and a name nobody holds
+    result.write_bytes(b"the user's own edit")
+    with pytest.raises(ConfigError, match=r"shark\.glb: already exists and is not the result of an earlier tritex run"):
+        check_no_foreign_files(tmp_path, [result])
+    record_handed_out(tmp_path, [result])
+    (tmp_path / HANDED_OUT).write_text('["shark.glb"]')  # a record that is not ours reads as no record
+    with pytest.raises(ConfigError, match="shark.glb"):
+        check_no_foreign_files(tmp_path, [result])
+
+
 def test_a_target_no_map_fits_is_refused_before_the_run(tmp_path):
     """A soup of loose triangles under fmap: named at once, not after minutes of preparing it."""
     import numpy as np

@@ -36,7 +36,7 @@ import scipy.sparse as sp
 from .features import FRAME_CHANNELS
 from .features.spectral import Spectral, locate
 from .pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels
-from .register import RegisterSettings, register, tips
+from .register import RegisterSettings, apply_affine, register, source_surface, tips
 
 MAP_FORMAT = "tritex-map/2"
 TORN_RATIO = 4.0  # an edge stretched or shrunk by more than this factor is torn
@@ -160,13 +160,9 @@ def trimmed_similarity(points, targets, weights=None, trim: float = 0.2, rounds:
     keep = np.ones(len(points), bool)
     for _ in range(rounds):
         fit = similarity_fit(points[keep], targets[keep], w[keep])
-        residual = np.linalg.norm(apply(fit, points) - targets, axis=1)
+        residual = np.linalg.norm(apply_affine(fit, points) - targets, axis=1)
         keep = residual <= np.quantile(residual, 1.0 - trim)
     return fit
-
-
-def apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return np.asarray(points, np.float64) @ transform[:3, :3].T + transform[:3, 3]
 
 
 def rotation_angle_deg(transform: np.ndarray) -> float:
@@ -357,8 +353,6 @@ STARTS = {
 def deformed_points(dense: DenseMap, target: Spectral, points: np.ndarray) -> np.ndarray:
     """Target points (any piece) in the source's frame: the affine part, plus the displacement at each
     point's closest place on the target's spectral mesh (a loose piece moves with the body beside it)."""
-    from .register import apply_affine
-
     face, bary = locate(target.vertices, target.faces, points)
     return apply_affine(dense.affine, points) + np.einsum("nk,nkd->nd", bary, dense.displacement[target.faces[face]])
 
@@ -392,8 +386,10 @@ def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_
     s_vertices, s_faces = (np.asarray(a) for a in source_mesh)
     t_vertices, t_faces = (np.asarray(a) for a in target_mesh)
     source_tips = source.vertices[tips(source.vertices, source.faces, settings.register.tip_radius)]
-    runs = {name: register(target, s_vertices, s_faces, STARTS[name](s_vertices, t_vertices, intrinsic), settings.register,
-                           source_tips, points) for name in settings.starts}
+    target_tips = tips(target.vertices, target.faces, settings.register.tip_radius)
+    onto = source_surface(s_vertices, s_faces, settings.register)  # the same for every start
+    runs = {name: register(target, onto, STARTS[name](s_vertices, t_vertices, intrinsic), settings.register,
+                           source_tips, target_tips, points) for name in settings.starts}
     start = min(runs, key=lambda name: runs[name].energy)
     reg = runs[start]
     displacement = snapped(target, reg, points, settings)

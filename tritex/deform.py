@@ -243,15 +243,6 @@ PARTWISE = {
 }
 
 
-def folds(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> float:
-    """Share of faces whose orientation a deformation flips (0 for a map that cannot fold)."""
-    def normals(v):
-        tri = v[faces]
-        return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = np.linalg.norm(normals(before), axis=1) > 1e-12
-    return float(np.mean(((normals(before) * normals(after)).sum(axis=1) < 0)[area]))
-
-
 # ---------------------------------------------------------------------------------------------
 # remeshing
 

@@ -7,7 +7,8 @@ Only that config counts: a config.yaml or Snakemake profile lying around is not 
 
 from __future__ import annotations
 
-import filecmp
+import hashlib
+import json
 import os
 import re
 import shutil
@@ -62,13 +63,40 @@ def check_inputs_are_not_outputs(inputs: list[tuple[str, Path]], outputs: dict[P
                                   f"{display_path(target)} would replace it; choose another --out or rename the file")
 
 
-def check_no_foreign_files(outputs: dict[Path, Path]) -> None:
-    """Refuse to replace a DIR/<stem>.glb that is not this folder's earlier result: one tritex run copied
-    from its cached transfer (`outputs`: DIR/<stem>.glb -> that cached file) and nobody changed since."""
-    for final, cached in outputs.items():
+HANDED_OUT = Path("results") / "handed_out.json"
+
+
+def file_digest(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def handed_out(out_dir: Path) -> dict[str, str]:
+    """{file name: sha256} of the results earlier runs copied into `out_dir`; {} when none or unreadable."""
+    try:
+        record = json.loads((out_dir / HANDED_OUT).read_text())
+    except (OSError, ValueError):
+        return {}
+    ok = isinstance(record, dict) and all(isinstance(k, str) and isinstance(v, str) for k, v in record.items())
+    return record if ok else {}
+
+
+def record_handed_out(out_dir: Path, finals: list[Path]) -> None:
+    """Add the results just copied into `out_dir` to its record, so a later run knows them as its own even
+    after the cached transfer behind them changed (another method, a run that failed half way)."""
+    record = handed_out(out_dir) | {final.name: file_digest(final) for final in finals}
+    with atomic_path(out_dir / HANDED_OUT) as tmp:
+        tmp.write_text(json.dumps(record, indent=1, sort_keys=True))
+
+
+def check_no_foreign_files(out_dir: Path, finals: list[Path]) -> None:
+    """Refuse to replace a DIR/<stem>.glb that is not this folder's earlier result: a file an earlier tritex
+    run copied there (`handed_out`), byte for byte as it left it."""
+    record = handed_out(out_dir)
+    for final in finals:
         if not os.path.lexists(final):
             continue
-        if final.is_symlink() or not final.is_file() or not (cached.is_file() and filecmp.cmp(final, cached, shallow=False)):
+        if final.is_symlink() or not final.is_file() or record.get(final.name) != file_digest(final):
             raise ConfigError(f"{display_path(final)}: already exists and is not the result of an earlier tritex run here; "
                               "a result would replace it, so move it away or choose another --out")
 
@@ -112,20 +140,20 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
     config = deep_merge(config, overrides or {})  # key by key: a `transfer` section keeps --method
     config_path = out_dir / "tritex-run.yaml"
     validate(config, config_name=f"{config_path.name} (from --source, --target and --settings)")
-    asset_table(resolve(config))
+    resolved = resolve(config)
+    asset_table(resolved)
     src_name = next(iter(config["categories"][CATEGORY]["sources"]))
     chosen = config["categories"][CATEGORY]["targets"]
     wanted = {n: out_dir / "results" / "transfer" / CATEGORY / src_name / f"{n}.glb" for n in chosen}
     finals = {n: out_dir / f"{Path(chosen[n]).stem}.glb" for n in chosen}
     check_inputs_are_not_outputs([("--source", source)] + [("--target", t) for t in targets],
                                  {finals[n]: Path(chosen[n]) for n in chosen}, out_dir)
-    check_targets_mappable(targets, resolve(config))
-    replaced = {finals[n]: wanted[n] for n in chosen}
-    check_no_foreign_files(replaced)  # before anything is created, and again once the folder is ours
+    check_targets_mappable(targets, resolved)
+    check_no_foreign_files(out_dir, list(finals.values()))  # before anything is created, and again once the folder is ours
     out_dir.mkdir(parents=True, exist_ok=True)
     base = snakemake_command(out_dir, "--configfile", config_path, "--profile", "none", "--workflow-profile", "none")
     with exclusive_use(out_dir) as lock:
-        check_no_foreign_files(replaced)
+        check_no_foreign_files(out_dir, list(finals.values()))
         write_config(config_path, config)
         follower = Follower(out_dir / "results" / "logs" / "tritex-run.log")  # only once the folder is ours
         unlock_if_stale(out_dir, base)
@@ -134,11 +162,12 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
         follower.finish(code)
         if code != 0:
             raise RuntimeError(failure_message(out_dir, code))
-        method = resolve(config)["transfer"]["method"]
+        method = resolved["transfer"]["method"]
         for name, result in wanted.items():
             check_transfer(result, method, src_name)
             with atomic_path(finals[name]) as tmp:
                 shutil.copyfile(result, tmp)
+        record_handed_out(out_dir, list(finals.values()))
     return list(finals.values())
 
 

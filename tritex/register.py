@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .features.geometric import vertex_normals
 from .features.spectral import Spectral
 
 
@@ -71,16 +72,6 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     tri = vertices[faces]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals."""
-    tri = vertices[faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    out = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(out, faces[:, k], n)
-    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
 
 
 def area_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0):
@@ -183,22 +174,39 @@ def _backward(points, normals, current, faces, normals_t, settings: RegisterSett
     return matrix, distance, agree
 
 
-def register(target: Spectral, source_vertices: np.ndarray, source_faces: np.ndarray, start: np.ndarray,
-             settings: RegisterSettings = RegisterSettings(), source_tips: np.ndarray | None = None,
+@dataclass
+class SourceSurface:
+    """What every registration onto one source reads of it: the surface, area samples with their normals
+    and a k-d tree over them, built once for all starts."""
+
+    surface: tuple[np.ndarray, np.ndarray]
+    points: np.ndarray
+    normals: np.ndarray
+    area: np.ndarray
+    tree: object
+
+
+def source_surface(vertices: np.ndarray, faces: np.ndarray, settings: RegisterSettings) -> SourceSurface:
+    from scipy.spatial import cKDTree
+
+    surface = (np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64))
+    points, normals, area = area_samples(*surface, settings.samples)
+    return SourceSurface(surface, points, normals, area, cKDTree(points))
+
+
+def register(target: Spectral, source: SourceSurface, start: np.ndarray, settings: RegisterSettings = RegisterSettings(),
+             source_tips: np.ndarray | None = None, target_tips: np.ndarray | None = None,
              intrinsic: np.ndarray | None = None) -> Registration:
     """Deform `target`'s spectral mesh, first moved by the 4x4 `start`, onto the source's surface.
 
-    `source_tips` (points, `tips` of the source) are paired with the target's own from `tip_stage` on.
+    `source_tips` (points, `tips` of the source) are paired with `target_tips` (the target spectral mesh's
+    `tips`, vertex indices) from `tip_stage` on.
     `intrinsic` (the spectral map's image of every target spectral vertex) guides the first
     `intrinsic_stages` where it agrees with the deformation: into the right valley on a bent or
     stretched copy, and nowhere where it swapped two parts; the last stages fit the surfaces alone, so
     a target that lies on its source (a remeshed copy) is a fixed point: both pairings are exact there.
     """
-    from scipy.spatial import cKDTree
-
-    surface = (np.ascontiguousarray(source_vertices, np.float64), np.ascontiguousarray(source_faces, np.int64))
-    points, normals, area = area_samples(*surface, settings.samples)
-    source_tree = cKDTree(points)
+    surface, points, normals, area, source_tree = source.surface, source.points, source.normals, source.area, source.tree
     faces = np.ascontiguousarray(target.faces, np.int64)
     base = apply_affine(start, target.vertices)
     centre = (target.areas @ base) / target.areas.sum()
@@ -211,7 +219,7 @@ def register(target: Spectral, source_vertices: np.ndarray, source_faces: np.nda
     coef = np.zeros((3 + k_max, 3))
     coef[:3] = np.eye(3)
     current = base.copy()
-    target_tips = tips(target.vertices, target.faces, settings.tip_radius) if source_tips is not None else np.zeros(0, np.int64)
+    target_tips = target_tips if source_tips is not None and target_tips is not None else np.zeros(0, np.int64)
     tip_vertices, tip_points = np.zeros(0, np.int64), np.zeros((0, 3))
     final_penalty = settings.schedule[-1][1]
     best = (float("inf"), float("inf"), current, coef, True)  # (energy, residual, vertices, coefficients, the start?)

@@ -137,8 +137,9 @@ def source_point_colours(model: LoadedModel, source: "SourceAsset | None"):
     return lambda points: colors[tree.query(np.asarray(points, np.float64))[1]]
 
 
-def nearest_rows(reference: np.ndarray, queries: np.ndarray, chunk: int = 1024, candidates: int = 4) -> np.ndarray:
-    """Index of each query's nearest reference row, exact in float64.
+def nearest_rows_exact(queries: np.ndarray, reference: np.ndarray, chunk: int = 1024, candidates: int = 4) -> np.ndarray:
+    """Index of each query's nearest reference row, exact in float64 (`correspond.nearest_rows` is the
+    float64 product alone, for the spectral embeddings, where a near tie is harmless).
 
     A k-d tree is slow in feature space's tens of dimensions (74 s for the nn of a 5k-face pair, 33k
     samples a side; 12 s here, both on one loaded AMD EPYC core): distances come from one matrix product
@@ -176,7 +177,7 @@ def nearest_in_features(reference: dict, target_features: np.ndarray, features: 
         np.asarray(features.vertices, np.float64), np.asarray(features.faces, np.int64),
         np.asarray(target_features, np.float32), int(reference.get("samples", 0)), int(reference.get("seed", 0)),
     )
-    sample_colors = source_colors[nearest_rows(np.asarray(reference["features"], np.float32), feats)]
+    sample_colors = source_colors[nearest_rows_exact(feats, np.asarray(reference["features"], np.float32))]
     geometry_tree = cKDTree(points)
 
     def color_fn(query: np.ndarray) -> np.ndarray:
@@ -379,13 +380,13 @@ def aligned_target(features: FeatureFile, dense, cfg: FeatureConfig):
     Frame-dependent features (normals, positions, views) change with the frame, so they are
     extracted again on the moved mesh; the network and nn then see the target as the source stands.
     """
-    from .correspond import apply
+    from .register import apply_affine
     from .features import channel_names, spectrum_or_warning
 
     transform = dense.target_to_source
     if not alignment_needed(transform):
         return features, None
-    moved = Mesh(apply(transform, features.vertices).astype(np.float32), np.asarray(features.faces))
+    moved = Mesh(apply_affine(transform, features.vertices).astype(np.float32), np.asarray(features.faces))
     feats = extract_features(moved, cfg, spectral=spectrum_or_warning(moved, cfg, "<aligned target>"))
     attrs = dict(features.attrs) | {"channels": json.dumps(channel_names(cfg, feats.shape[1]))}
     return FeatureFile(feats, moved.vertices, moved.faces, attrs, features.spectral), transform
@@ -395,9 +396,9 @@ def in_source_frame(color_fn, transform):
     """A field over the aligned target, queried with points of the target's own normalized frame."""
     if transform is None:
         return color_fn
-    from .correspond import apply
+    from .register import apply_affine
 
-    return lambda points: color_fn(apply(transform, points))
+    return lambda points: color_fn(apply_affine(transform, points))
 
 
 def read_frame(path) -> np.ndarray:

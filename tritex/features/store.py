@@ -120,6 +120,8 @@ def read_features(path) -> FeatureFile:
             attrs = read_attrs(f)
             try:
                 spectral = read_spectral(f, len(vertices), len(faces), path)
+            except MeshError:
+                raise  # it names the file already
             except ValueError as exc:
                 raise MeshError(path, str(exc)) from None
     except MeshError:
