@@ -86,6 +86,7 @@ def test_a_part_wise_deformation_maps_accurately(fish, tmp_path):
     assert error.mean() < PARTWISE_ERROR_BOUND, error.mean()
 
 
+@pytest.mark.slow  # 9 s on an idle Xeon
 def test_the_canonical_start_wins_on_a_cross_instance_pair_and_loses_on_a_turned_one(tmp_path):
     spot = transformed(load_normalized(DEMO / "quadrupeds" / "spot.glb"), rotation_matrix((0, 180, 0)))  # as config.yaml
     horse = load_normalized(DEMO / "quadrupeds" / "horse.glb")
@@ -96,6 +97,7 @@ def test_the_canonical_start_wins_on_a_cross_instance_pair_and_loses_on_a_turned
     assert turned.start == "intrinsic", turned.energies
 
 
+@pytest.mark.slow  # 11 s on an idle Xeon
 def test_a_remeshed_copy_maps_as_well_as_nearest_points(tmp_path):
     """The same surface in another tessellation: the registration keeps its start, so closest points are exact."""
     spot = load_normalized(shared_mesh("quadrupeds/spot_cow.glb"))
@@ -298,6 +300,7 @@ def test_hostile_map_file_is_refused(fish, tmp_path):
     assert not (tmp_path / "x.glb").exists()
 
 
+@pytest.mark.slow  # 14 s on an idle Xeon
 def test_cli_correspond_and_map_picture(fish, tmp_path):
     _, _, _, src_files, tgt_files = fish
     env = tool_env()

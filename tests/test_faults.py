@@ -92,6 +92,7 @@ def train_cmd(inputs: Path, out: Path) -> list[str]:
     )
 
 
+@pytest.mark.slow  # 10 s on an idle Xeon
 def test_kill_9_during_training_resumes_from_the_saved_step(train_inputs, tmp_path):
     from tritex.checkpoint import load_checkpoint
 

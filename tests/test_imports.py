@@ -83,6 +83,7 @@ def test_the_package_has_modules():
     assert "tritex.config" in MODULES and "tritex.cli" in MODULES and len(MODULES) > 30
 
 
+@pytest.mark.slow  # a fresh interpreter per module: 23 s on an idle Xeon
 def test_every_module_imports_in_a_fresh_interpreter():
     """One interpreter per module, all started from one script, so each import starts from nothing."""
     script = (
