@@ -68,6 +68,8 @@ BENCHMARKS = {
     "correspondence": ("bench_correspondence.py", "Correspondence (fmap) against nn and nearest point", ["--quick"], [], False, False),
     "cross_instance": ("bench_cross_instance.py", "Cross-instance contact sheets", ["--quick"], ["--steps", "200"], False, False),
     "keypoints": ("bench_keypoints.py", "Cross-instance keypoints, every same-category pair", ["--quick"], [], False, False),
+    "learned_descriptor": ("bench_learned_descriptor.py", "A learned descriptor per category (DiffusionNet) against the axiomatic one",
+                           ["--quick"], ["--categories", "fish", "birds", "--minutes", "6"], False, False),
     "fmap_speed": ("bench_fmap_speed.py", "fmap speed per target", ["--quick"], [], False, False),
     "appearance_loss": ("bench_appearance_loss.py", "Appearance loss (L_app) choice",
                         ["--meshes", "fish3", "--steps", "5"], ["--meshes", "fish3", "--steps", "600"], False, False),
@@ -79,7 +81,7 @@ BENCHMARKS = {
     "demo": ("bench_demo.py", "The demo from a fresh work folder (snakemake --cores 2)", ["--quick"], [], False, False),
 }
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
-OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "fmap_speed", "demo", "train_profile", "train_load", "ablation_heads")
+OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "learned_descriptor", "fmap_speed", "demo", "train_profile", "train_load", "ablation_heads")
 QUALITY = {"quality": Path("quality") / "quality.md", "quality_source_point": Path("quality") / "source_point" / "quality.md"}
 WRITE_OWN_RESULTS = OWN + tuple(QUALITY)  # the others' results files run_all writes from the markdown they print
 
