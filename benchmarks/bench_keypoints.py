@@ -138,7 +138,7 @@ def main(argv=None):
     md += "\n\n" + common.machine_markdown() + "\n"
     values = {"oracle_path_pck10": oracle, "seconds": seconds, "pairs": len(rows) // max(len(methods), 1),
               "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"}}
-    common.write_report(a.out, "keypoints", md, {"keypoints_pairs": rows})
+    common.write_report(a.out, "keypoints", md, {"keypoints_pairs": rows}, quick=a.quick)
     common.write_results("keypoints", values=values, quick=a.quick, out_dir=a.out,
                          extra_tables={"summary": summary, "pairs": rows})
     print(md)

@@ -109,7 +109,7 @@ def fmap_losses(da, db, basis_a, basis_b) -> dict:
                          + SETTINGS["lap_weight"] * (((c_ba * lb[None] - la[:, None] * c_ba) / scale) ** 2).sum()}
 
 
-def train_category(names, inputs, features, minutes: float, cache: Path, log) -> tuple[object, dict]:
+def train_category(names, inputs, features, ops, minutes: float, cache: Path, log) -> tuple[object, dict]:
     """The category's network, trained for `minutes` on random pairs (or read back from `cache`)."""
     import numpy as np
     import torch
@@ -124,9 +124,6 @@ def train_category(names, inputs, features, minutes: float, cache: Path, log) ->
     basis = {n: tuple(torch.as_tensor(np.asarray(x), dtype=torch.float32) for x in
                       (features[n].spectral.evecs[:, :k], features[n].spectral.areas, features[n].spectral.evals[:k]))
              for n in names}
-    start = time.perf_counter()
-    ops = {n: operators(features[n].spectral, SETTINGS["k_diffusion"]) for n in names}
-    operator_seconds = time.perf_counter() - start
     optimizer = torch.optim.Adam(net.parameters(), lr=SETTINGS["lr"])
     rng = np.random.default_rng(SETTINGS["seed"])
     history, step, start = [], 0, time.perf_counter()
@@ -142,18 +139,18 @@ def train_category(names, inputs, features, minutes: float, cache: Path, log) ->
         step += 1
         if step % 50 == 0:
             print(f"  step {step}: loss {np.mean(history[-50:]):.4f} ({time.perf_counter() - start:.0f} s)", file=log, flush=True)
-    stats = {"steps": step, "train_seconds": time.perf_counter() - start, "operator_seconds": operator_seconds,
+    stats = {"steps": step, "train_seconds": time.perf_counter() - start,
              "first_loss": float(np.mean(history[:20])), "last_loss": float(np.mean(history[-20:]))}
     cache.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"state": net.state_dict(), "stats": stats}, cache)
     return net.eval(), stats
 
 
-def learned_descriptors(net, names, inputs, features) -> dict:
+def learned_descriptors(net, names, inputs, ops) -> dict:
     import torch
 
     with torch.no_grad():
-        return {n: describe(net, inputs[n], operators(features[n].spectral, SETTINGS["k_diffusion"])).double().numpy()
+        return {n: describe(net, inputs[n], ops[n]).double().numpy()
                 for n in names}
 
 
@@ -193,9 +190,12 @@ def main(argv=None):
             {"meshes": [entries[n] for n in names], "settings": SETTINGS, "minutes": minutes},
             common.PREPARE_MODULES + ["tritex.correspond"]) / "net.pt"
         print(f"{category}: training on {len(names)} meshes for {minutes} min", flush=True)
-        net, stats = train_category(names, inputs, features, minutes, cache, sys.stdout)
-        trained[category] = {**stats, "meshes": len(names)}
-        learned = learned_descriptors(net, names, inputs, features)
+        start = time.perf_counter()
+        ops = {n: operators(features[n].spectral, SETTINGS["k_diffusion"]) for n in names}  # for training and for use
+        operator_seconds = time.perf_counter() - start
+        net, stats = train_category(names, inputs, features, ops, minutes, cache, sys.stdout)
+        trained[category] = {**stats, "operator_seconds": operator_seconds, "meshes": len(names)}
+        learned = learned_descriptors(net, names, inputs, ops)
         axiomatic = {n: descriptors(f.features, f.channels, f.spectral) for n, f in features.items()}
         for s in names:
             for t in names:
@@ -223,7 +223,7 @@ def main(argv=None):
     md += "\n\n" + common.machine_markdown() + "\n"
     values = {"settings": SETTINGS, "training": trained,
               "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"}}
-    common.write_report(a.out, "learned_descriptor", md, {"learned_descriptor_pairs": rows})
+    common.write_report(a.out, "learned_descriptor", md, {"learned_descriptor_pairs": rows}, quick=a.quick)
     common.write_results("learned_descriptor", values=values, quick=a.quick, out_dir=a.out,
                          extra_tables={"summary": summary, "training": training, "pairs": rows})
     print(md)
