@@ -25,8 +25,8 @@ bench_baselines.py scores:
                        kept): the random similarity asks the head to undo it, which the colour
                        head, whose target does not move, never has to
   fmap (no network)    the functional-map transfer (`--method fmap`), which trains nothing
-Each model transfers onto its source's targets (`tritex.transfer.transfer_one`, the config's
-bake settings) and is scored with `tritex.evaluate.evaluate_pair`: PSNR, SSIM, CIEDE2000,
+Each model transfers onto its source's targets (`tritex.transfer.apply.transfer_one`, the config's
+bake settings) and is scored with `tritex.eval.evaluate.evaluate_pair`: PSNR, SSIM, CIEDE2000,
 sharpness, histogram distance, plus SIFID / CLIP with `--inception` / `--clip`; averaged per
 category, then across categories. Rows = variants, as in the paper's table.
 
@@ -80,7 +80,7 @@ def variant_settings(settings: str, overrides: dict) -> str:
     """The workflow's --settings JSON with a variant's sections laid over it."""
     import json
 
-    from tritex.config import deep_merge
+    from tritex.config.loading import deep_merge
 
     return json.dumps(deep_merge(json.loads(settings), overrides), sort_keys=True)
 
@@ -118,8 +118,8 @@ def main(argv=None):
     a = p.parse_args(argv)
     variants = {k: v for k, v in VARIANTS.items() if not a.variants or k in a.variants}
     common.set_threads(a.threads)
-    from tritex.config import resolve
-    from tritex.transfer import BakeSettings, SourceAsset, load_model, transfer_one
+    from tritex.config.loading import resolve
+    from tritex.transfer.apply import BakeSettings, SourceAsset, load_model, transfer_one
 
     out = Path(a.out)
     work, config, pairs = common.gt_work(out, a.steps, a.quick, a.sources)

@@ -24,15 +24,15 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tritex.config import resolve  # noqa: E402
-from tritex.evaluate import evaluate_field, markdown_table  # noqa: E402
+from tritex.config.loading import resolve  # noqa: E402
+from tritex.eval.evaluate import evaluate_field, markdown_table  # noqa: E402
 from tritex.features import FeatureConfig, extract_features, feature_attrs  # noqa: E402
 from tritex.features.store import read_features, write_features  # noqa: E402
-from tritex.mesh_io import load_mesh  # noqa: E402
-from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file  # noqa: E402
-from tritex.train import TrainConfig, train  # noqa: E402
+from tritex.geometry.mesh_io import load_mesh  # noqa: E402
+from tritex.geometry.stages import AugmentConfig, augment_file, normalize_file, simplify_file  # noqa: E402
+from tritex.model.train import TrainConfig, train  # noqa: E402
 from tritex.features import settings_json as feature_settings_json  # noqa: E402
-from tritex.transfer import load_model, network_field  # noqa: E402
+from tritex.transfer.apply import load_model, network_field  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
 SOURCES = {

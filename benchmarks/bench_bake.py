@@ -17,9 +17,9 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tritex.bake import bake_texture, dilate, query_colors, rasterize_uv, xatlas_uvs  # noqa: E402
-from tritex.mesh_io import load_mesh  # noqa: E402
-from tritex.meshdata import Mesh  # noqa: E402
+from tritex.transfer.bake import bake_texture, dilate, query_colors, rasterize_uv, xatlas_uvs  # noqa: E402
+from tritex.geometry.mesh_io import load_mesh  # noqa: E402
+from tritex.geometry.mesh import Mesh  # noqa: E402
 
 MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 

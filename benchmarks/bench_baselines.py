@@ -1,6 +1,6 @@
 """Quality per category of the network against three baselines, on ground-truth targets.
 
-Ground truth: `tritex.deform.make_benchmark` copies of real textured meshes under aniso, warp
+Ground truth: `tritex.eval.deform.make_benchmark` copies of real textured meshes under aniso, warp
 and bend (texture carried along), in two categories: fish (quaternius_fish3, Blub) and
 quadrupeds (quaternius_cow, Spot). Each mesh is a source; its targets are its own bare deformed
 copies. The workflow (cpu preset) prepares everything, trains one model per source and
@@ -15,10 +15,10 @@ written in the target's original frame:
   nearest point each point takes the colour of the nearest source surface point in the
                 normalized frame (200k area-uniform source samples), a colour field defined here
   mean colour   the source's mean albedo (area-weighted, display sRGB) everywhere
-Scores: `tritex.evaluate.evaluate_pair` (10 evaluation views): PSNR, SSIM, CIEDE2000, sharpness
+Scores: `tritex.eval.evaluate.evaluate_pair` (10 evaluation views): PSNR, SSIM, CIEDE2000, sharpness
 relative to ground truth, Lab-histogram distance to the source, plus SIFID / CLIP similarity
 when `--inception` / `--clip` weights are given; averaged per category, then across categories
-(`tritex.metrics.average_by_category`).
+(`tritex.eval.metrics.average_by_category`).
 
 Run: .venv/bin/python benchmarks/bench_baselines.py [--quick] [--steps N] [--inception W] [--clip DIR]
 Expected time on a quiet 2-core machine with the cpu preset's 1,500 steps: 4 trainings of about
@@ -48,8 +48,8 @@ def source_samples(source_glb, count: int = SAMPLES, seed: int = 0):
     """Area-uniform points of the textured source (normalized frame) and their display colours."""
     import trimesh
 
-    from tritex.mesh_io import load_mesh
-    from tritex.render import albedo
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.render.images import albedo
 
     mesh = load_mesh(source_glb)
     tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
@@ -74,9 +74,9 @@ def mean_colour_field(colors):
 
 
 def bake_field(pair, work: Path, field, settings, out_glb) -> None:
-    from tritex.bake import export_glb
-    from tritex.mesh_io import load_mesh
-    from tritex.transfer import bake, read_frame
+    from tritex.transfer.bake import export_glb
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.transfer.apply import bake, read_frame
 
     files = common.gt_prepared(pair, work)
     export_glb(bake(load_mesh(files["mesh"]), field, settings), out_glb, read_frame(files["frame"]))
@@ -88,8 +88,8 @@ def main(argv=None):
     common.add_evaluation_arguments(p)
     a = p.parse_args(argv)
     common.set_threads(a.threads)
-    from tritex.config import resolve
-    from tritex.transfer import BakeSettings, load_model, transfer_one
+    from tritex.config.loading import resolve
+    from tritex.transfer.apply import BakeSettings, load_model, transfer_one
 
     out = Path(a.out)
     work, config, pairs = common.gt_work(out, a.steps, a.quick, a.sources)

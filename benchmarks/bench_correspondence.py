@@ -1,12 +1,12 @@
 """The correspondence method (fmap) against nn and nearest point on ground-truth targets.
 
-Ground truth: `tritex.deform.make_benchmark` copies of every UV-textured mesh the repo carries, and of
+Ground truth: `tritex.eval.deform.make_benchmark` copies of every UV-textured mesh the repo carries, and of
 the thin clownfish and two vertex-coloured quadrupeds (resources/meshes, categories as its folders),
 each first turned into the collection's canonical frame (+Y up, facing +Z: resources/meshes/keypoints.yaml),
 under these deformations: aniso, warp, bend, remesh (another tessellation of the same surface), rotate
 (a random rigid rotation of up to 180 degrees about a random axis), bend_rotate (the bend, then such a
 rotation), turn10 and turn150 (twins turned 10 and 150 degrees about one oblique axis), and the part-wise
-species differences of `tritex.deform.PARTWISE` that the mesh's category has (longer legs, a longer
+species differences of `tritex.eval.deform.PARTWISE` that the mesh's category has (longer legs, a longer
 neck, a fatter body, a shorter tail, a larger head: parts stretched 1.4-1.6 times), plus the source
 itself (self-transfer). Each mesh is a source; its targets are its own bare deformed copies, prepared
 like the workflow prepares them (normalize, simplify, geometric features with the spectrum), coloured,
@@ -19,7 +19,7 @@ baked at 512^2 and written in the target's original frame. Methods:
                 normalized frame (200k area-uniform source samples)
   network       with --network-steps N: a cpu-preset model trained for N steps on the
                 --network-meshes sources, transferred with --align auto (for the rotation check)
-Scores: `tritex.evaluate.evaluate_pair` (10 evaluation views, 256^2): PSNR (capped at 60 dB, which an
+Scores: `tritex.eval.evaluate.evaluate_pair` (10 evaluation views, 256^2): PSNR (capped at 60 dB, which an
 exact copy reaches), sharpness relative to ground truth, Lab-histogram distance to the source; means
 within each category, then across categories. Goals (the cross-instance issue): fmap >= nearest point on
 remesh; fmap within 3 dB of its own self-transfer on bend; fmap >= 25 dB on aniso and on every part-wise
@@ -44,7 +44,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 from bench_keypoints import load_collection  # noqa: E402
-from tritex.deform import PARTWISE  # noqa: E402
+from tritex.eval.deform import PARTWISE  # noqa: E402
 
 # benchmark name -> (category, file under resources/meshes): every UV-textured mesh (MANIFEST.md), the thin
 # symmetric clownfish, and two vertex-coloured quadrupeds with long legs and necks for the part-wise changes
@@ -71,10 +71,10 @@ COLUMNS = ("psnr", "sharpness", "hist_to_source")
 
 def prepare(raw, folder: Path, fcfg, faces: int):
     """The workflow's per-asset chain into `folder`/<cache key>: (normalized GLB, features, frame JSON)."""
-    from tritex.transfer import prepare_raw
+    from tritex.transfer.apply import prepare_raw
 
     folder = folder / common.cache_key({"raw": common.repo_rel(raw), "faces": faces, "features": repr(fcfg)},
-                                       ["tritex.transfer", "tritex.deform", "benchmarks/bench_correspondence.py"])
+                                       ["tritex.transfer.apply", "tritex.eval.deform", "benchmarks/bench_correspondence.py"])
     done = (folder / "normalized.glb", folder / "features.h5", folder / "frame.json")
     if all(p.exists() for p in done):
         return done
@@ -84,8 +84,8 @@ def prepare(raw, folder: Path, fcfg, faces: int):
 
 # The modules that make the scores: the methods, the features they read, the deformations and the scoring
 # (with everything they import), and this script.
-SCORED_MODULES = ["tritex.correspond", "tritex.transfer", "tritex.deform", "tritex.evaluate", "tritex.metrics",
-                  "tritex.render", "tritex.bake", "benchmarks/bench_correspondence.py"]
+SCORED_MODULES = ["tritex.transfer.correspond", "tritex.transfer.apply", "tritex.eval.deform", "tritex.eval.evaluate", "tritex.eval.metrics",
+                  "tritex.render.images", "tritex.transfer.bake", "benchmarks/bench_correspondence.py"]
 
 
 def nearest_point(source_mesh, samples: int = 200000):
@@ -93,7 +93,7 @@ def nearest_point(source_mesh, samples: int = 200000):
     import trimesh
     from scipy.spatial import cKDTree
 
-    from tritex.render import albedo
+    from tritex.render.images import albedo
 
     tm = trimesh.Trimesh(source_mesh.vertices, source_mesh.faces, process=False)
     points, face = trimesh.sample.sample_surface(tm, samples, seed=0)
@@ -126,15 +126,15 @@ def main(argv=None):
     a = p.parse_args(argv)
     common.set_threads(a.threads)
 
-    from tritex.bake import export_glb
-    from tritex.config import resolve
-    from tritex.deform import make_benchmark
-    from tritex.evaluate import evaluate_pair
+    from tritex.transfer.bake import export_glb
+    from tritex.config.loading import resolve
+    from tritex.eval.deform import make_benchmark
+    from tritex.eval.evaluate import evaluate_pair
     from tritex.features import FeatureConfig
-    from tritex.mesh import normalize_file
-    from tritex.mesh_io import load_mesh
-    from tritex.metrics.aggregate import average_by_category
-    from tritex.transfer import BakeSettings, SourceAsset, bake, load_model, read_frame, transfer_one
+    from tritex.geometry.stages import normalize_file
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.eval.metrics.protocol import average_by_category
+    from tritex.transfer.apply import BakeSettings, SourceAsset, bake, load_model, read_frame, transfer_one
 
     names = a.meshes or (["blub", "spot", "bob", "kenney"] if a.quick else sorted(TEXTURED))
     deformations = a.deformations or (["bend", "bend_rotate"] if a.quick else DEFORMATIONS)

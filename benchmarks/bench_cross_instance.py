@@ -41,13 +41,13 @@ def main(argv=None):
 
     import numpy as np
 
-    from tritex.config import resolve
+    from tritex.config.loading import resolve
     from tritex.features import FeatureConfig, extract_to_file
-    from tritex.mesh_io import load_mesh
-    from tritex.mesh import normalize_file, simplify_file
-    from tritex.report import _label, _save_png, map_picture, turntable
-    from tritex.train import TrainConfig, train
-    from tritex.transfer import BakeSettings, SourceAsset, load_model, transfer_one
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.geometry.stages import normalize_file, simplify_file
+    from tritex.report.gallery import _label, _save_png, map_picture, turntable
+    from tritex.model.train import TrainConfig, train
+    from tritex.transfer.apply import BakeSettings, SourceAsset, load_model, transfer_one
 
     steps = 20 if a.quick else a.steps
     work = Path(a.out) / "work" / "cross_instance"

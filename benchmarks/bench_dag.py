@@ -28,7 +28,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tritex.snakemake_runner import snakemake_command, tool_env  # noqa: E402
+from tritex.runtime.snakemake_runner import snakemake_command, tool_env  # noqa: E402
 
 MESH = REPO / "resources" / "demo" / "fish" / "clownfish.glb"
 

@@ -1,6 +1,6 @@
 """Which feature backends carry best across shapes? Nearest-neighbour correspondence on deformed real meshes.
 
-For each textured source and each semantics-keeping deformation (`tritex.deform`), features of
+For each textured source and each semantics-keeping deformation (`tritex.eval.deform`), features of
 the source and of the bare deformed copy are reduced by a PCA fitted on the source, and every
 target vertex is matched to its nearest source vertex in feature space. The deformed copy keeps
 the vertex order, so the true match is known. Reported per backend combination:
@@ -25,11 +25,11 @@ from scipy.spatial import cKDTree
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tritex.deform import DEFORMATIONS, deformation_params, load_normalized, renormalize  # noqa: E402
-from tritex.evaluate import markdown_table  # noqa: E402
+from tritex.eval.deform import DEFORMATIONS, deformation_params, load_normalized, renormalize  # noqa: E402
+from tritex.eval.evaluate import markdown_table  # noqa: E402
 from tritex.features import FeatureConfig, extract_features  # noqa: E402
 from tritex.features.pca import fit_pca  # noqa: E402
-from tritex.render import albedo  # noqa: E402
+from tritex.render.images import albedo  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
 SOURCES = {

@@ -34,7 +34,7 @@ def make_mesh(n_vertices: int, path: Path) -> int:
     import trimesh
 
     from tritex.features.geometric import weld
-    from tritex.mesh_io import load_mesh
+    from tritex.geometry.mesh_io import load_mesh
 
     mesh = load_mesh(BLUB)
     v, f, _ = weld(mesh.vertices, mesh.faces)
@@ -68,7 +68,7 @@ def run_case(backend: str, mesh_path: str, weights: str, threads: int) -> dict:
 
         torch.set_num_threads(threads)
     from tritex.features import FeatureConfig, extract_features
-    from tritex.meshdata import Mesh
+    from tritex.geometry.mesh import Mesh
 
     data = np.load(mesh_path)
     mesh = Mesh(data["vertices"], data["faces"])

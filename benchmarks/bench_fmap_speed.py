@@ -28,14 +28,14 @@ def main(argv=None):
     a = p.parse_args(argv)
     common.set_threads(a.threads)
 
-    from tritex.bake import export_glb
-    from tritex.config import resolve
-    from tritex.deform import bend, load_normalized
+    from tritex.transfer.bake import export_glb
+    from tritex.config.loading import resolve
+    from tritex.eval.deform import bend, load_normalized
     from tritex.features import FeatureConfig, extract_to_file
     from tritex.features.store import read_features
-    from tritex.mesh_io import load_mesh, save_glb
-    from tritex.mesh import normalize_file, simplify_file
-    from tritex.transfer import (BakeSettings, SourceAsset, aligned_target, bake, colour_field, correspondence,
+    from tritex.geometry.mesh_io import load_mesh, save_glb
+    from tritex.geometry.stages import normalize_file, simplify_file
+    from tritex.transfer.apply import (BakeSettings, SourceAsset, aligned_target, bake, colour_field, correspondence,
                                  in_source_frame, prepare_raw, read_frame)
 
     sizes = a.sizes or ([2000, 5000] if a.quick else [5000, 20000, 80000])
@@ -43,7 +43,7 @@ def main(argv=None):
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
     budget = resolved["simplify"]["faces"]
-    key = common.cache_key({"faces": budget, "features": repr(fcfg)}, ["tritex.transfer", "tritex.deform", "benchmarks/common.py"])
+    key = common.cache_key({"faces": budget, "features": repr(fcfg)}, ["tritex.transfer.apply", "tritex.eval.deform", "benchmarks/common.py"])
     work = out / "work" / "fmap_speed" / key
     work.mkdir(parents=True, exist_ok=True)
     settings = BakeSettings.from_section(resolved["bake"])

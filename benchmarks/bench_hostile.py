@@ -145,7 +145,7 @@ def alias_bomb(folder: Path, source: Path, levels: int = 9, width: int = 9) -> P
 def checkpoint(path: Path, **content) -> Path:
     import torch
 
-    from tritex.checkpoint import CHECKPOINT_FORMAT
+    from tritex.model.checkpoint import CHECKPOINT_FORMAT
 
     torch.save({"format": CHECKPOINT_FORMAT, **content}, path)
     return path

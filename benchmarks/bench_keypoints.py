@@ -3,7 +3,7 @@
 Every mesh of resources/meshes is prepared in its canonical frame as the workflow prepares an asset
 (normalize with its rotation from resources/meshes/keypoints.yaml, simplify, geometric features with
 the spectrum). For every ordered pair of meshes of one category (every mesh is textured or coloured,
-so both directions count), the source is position-coded (`tritex.probe`: linear RGB = its normalized
+so both directions count), the source is position-coded (`tritex.eval.probe`: linear RGB = its normalized
 coordinates) and transferred by each method to the target; the colour at each target keypoint decodes
 to a source point, scored against the source's keypoint of the same name.
 Methods:
@@ -40,8 +40,8 @@ import common  # noqa: E402
 METHODS = ("fmap", "spectral map", "nn", "nearest point", "nn aligned")
 DEFAULT_METHODS = METHODS[:4]
 GOALS = {"pck10": 0.9}
-PAIR_MODULES = common.PREPARE_MODULES + ["tritex.transfer", "tritex.correspond", "tritex.register", "tritex.pieces",
-                                         "tritex.probe"]
+PAIR_MODULES = common.PREPARE_MODULES + ["tritex.transfer.apply", "tritex.transfer.correspond", "tritex.transfer.register", "tritex.geometry.pieces",
+                                         "tritex.eval.probe"]
 
 
 def load_collection() -> dict[str, dict]:
@@ -53,7 +53,7 @@ def load_collection() -> dict[str, dict]:
 def prepare(name: str, entry: dict, work: Path, faces: int, fcfg) -> tuple[Path, Path, Path]:
     """normalize (canonical rotation), simplify and features of one mesh: (normalized GLB, features, frame JSON)."""
     from tritex.features import extract_to_file
-    from tritex.mesh import normalize_file, simplify_file
+    from tritex.geometry.stages import normalize_file, simplify_file
 
     folder = work / name / common.cache_key({"file": entry["file"], "rotate_y": entry["rotate_y"], "faces": faces,
                                              "features": repr(fcfg)}, common.PREPARE_MODULES)
@@ -70,8 +70,8 @@ def decoded_keypoints(method: str, source, target_features, dense, keypoints: di
     import numpy as np
 
     from tritex.features.spectral import locate
-    from tritex.probe import decoded
-    from tritex.transfer import target_field
+    from tritex.eval.probe import decoded
+    from tritex.transfer.apply import target_field
 
     names = sorted(keypoints)
     points = np.array([keypoints[n] for n in names], np.float64)
@@ -95,12 +95,12 @@ def main(argv=None):
     a = p.parse_args(argv)
     common.set_threads(a.threads)
 
-    from tritex.config import resolve
+    from tritex.config.loading import resolve
     from tritex.features import FeatureConfig
     from tritex.features.store import read_features
-    from tritex.mesh_io import load_mesh
-    from tritex.probe import position_coded
-    from tritex.transfer import SourceAsset
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.eval.probe import position_coded
+    from tritex.transfer.apply import SourceAsset
 
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
@@ -156,9 +156,9 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
     import contextlib
     import io
 
-    from tritex.correspond import write_map
-    from tritex.probe import keypoint_scores
-    from tritex.transfer import correspondence
+    from tritex.transfer.correspond import write_map
+    from tritex.eval.probe import keypoint_scores
+    from tritex.transfer.apply import correspondence
 
     pair_rows, pair_seconds = [], {}
     start = time.perf_counter()
@@ -213,8 +213,8 @@ def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual
 
     import numpy as np
 
-    from tritex.probe import decoded, keypoint_scores
-    from tritex.transfer import load_dense_map, target_field
+    from tritex.eval.probe import decoded, keypoint_scores
+    from tritex.transfer.apply import load_dense_map, target_field
 
     if "fmap" not in methods:
         return [], None

@@ -8,7 +8,7 @@ weights and no correspondences: the functional map solved from its descriptors (
 least squares of Deep Shells / AttentiveFMaps / ULRSSM, with the resolvent Laplacian mask) should be
 orthonormal, bijective and commute with the Laplacians. Training stops at --minutes.
 
-Each same-category ordered pair is then mapped twice with the same code (`tritex.correspond.fit_map`):
+Each same-category ordered pair is then mapped twice with the same code (`tritex.transfer.correspond.fit_map`):
 from the axiomatic descriptors (what fmap does) and from the learned ones, and scored on the keypoints
 of resources/meshes/keypoints.yaml as bench_keypoints.py scores them: the spectral map alone (where the
 descriptor acts) and the whole fmap (after the starts, the registration and the pieces).
@@ -38,7 +38,7 @@ def category_inputs(features: dict):
     """Per mesh: the axiomatic descriptors at the spectral vertices, standardized with the category's statistics."""
     import numpy as np
 
-    from tritex.correspond import descriptors
+    from tritex.transfer.correspond import descriptors
 
     raw = {n: descriptors(f.features, f.channels, f.spectral) for n, f in features.items()}
     stacked = np.concatenate(list(raw.values()))
@@ -164,13 +164,13 @@ def main(argv=None):
     import contextlib
     import io
 
-    from tritex.config import resolve
-    from tritex.correspond import MapSettings, descriptors, fit_map
+    from tritex.config.loading import resolve
+    from tritex.transfer.correspond import MapSettings, descriptors, fit_map
     from tritex.features import FeatureConfig
     from tritex.features.store import read_features
-    from tritex.mesh_io import load_mesh
-    from tritex.probe import keypoint_scores, position_coded
-    from tritex.transfer import SourceAsset
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.eval.probe import keypoint_scores, position_coded
+    from tritex.transfer.apply import SourceAsset
 
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
@@ -188,7 +188,7 @@ def main(argv=None):
         inputs = category_inputs(features)
         cache = Path(a.out) / "work" / "learned" / category / common.cache_key(
             {"meshes": [entries[n] for n in names], "settings": SETTINGS, "minutes": minutes},
-            common.PREPARE_MODULES + ["tritex.correspond"]) / "net.pt"
+            common.PREPARE_MODULES + ["tritex.transfer.correspond"]) / "net.pt"
         print(f"{category}: training on {len(names)} meshes for {minutes} min", flush=True)
         start = time.perf_counter()
         ops = {n: operators(features[n].spectral, SETTINGS["k_diffusion"]) for n in names}  # for training and for use

@@ -17,9 +17,9 @@ import numpy as np
 import torch
 
 import common  # noqa: E402  (benchmarks/common.py, beside this script)
-from tritex import triplane as tp
-from tritex.mesh_io import load_mesh
-from tritex.model import TriTexNet, cpu_model_config, param_groups
+from tritex.model import triplane as tp
+from tritex.geometry.mesh_io import load_mesh
+from tritex.model.network import TriTexNet, cpu_model_config, param_groups
 
 MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 FEATURE_DIMS = 16

@@ -1,7 +1,7 @@
 """Quality of the cpu preset on real meshes: self-reconstruction and deformed ground-truth targets.
 
 For each source mesh the benchmark makes deformed copies that keep the texture as ground truth
-(`tritex.deform`), runs the real workflow (normalize ... train ... transfer, cpu preset) on the
+(`tritex.eval.deform`), runs the real workflow (normalize ... train ... transfer, cpu preset) on the
 source with the bare deformed copies and the source itself as targets, and scores the baked
 results against ground truth on the 10 evaluation views. The nearest-neighbour-in-feature
 baseline (`--method nn`) is scored on the same targets from the same model file, and so is the
@@ -32,10 +32,10 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tritex.deform import make_benchmark  # noqa: E402
-from tritex.evaluate import evaluate_pair, markdown_table  # noqa: E402
-from tritex.snakemake_runner import snakemake_command, tool_env  # noqa: E402
-from tritex.transfer import BakeSettings, SourceAsset, load_model, transfer_one  # noqa: E402
+from tritex.eval.deform import make_benchmark  # noqa: E402
+from tritex.eval.evaluate import evaluate_pair, markdown_table  # noqa: E402
+from tritex.runtime.snakemake_runner import snakemake_command, tool_env  # noqa: E402
+from tritex.transfer.apply import BakeSettings, SourceAsset, load_model, transfer_one  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
 SOURCES = {

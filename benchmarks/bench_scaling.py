@@ -5,7 +5,7 @@ Mesh size: Blub (fish/blub.glb, 14,208 faces) as bare geometry at 5k, 20k and 80
 the tiny Spot model of bench_stages: normalize, simplify (to the preset's 10k: features and
 triplane work on at most that), geometric features, triplane projection, bake 512^2 with the
 network field (xatlas on the full-resolution mesh), and the whole chain end to end
-(`tritex.transfer.transfer_raw`).
+(`tritex.transfer.apply.transfer_raw`).
 
 Number of assets: one source (fish3, quaternius_fish3.glb) and batches of 1, 10 and 100
 distinct targets (deformed demo/shared fish, `common.distinct_variants`), each batch its own
@@ -47,13 +47,13 @@ TRANSFER_RULES = ("normalize", "simplify", "features", "transfer")
 def bench_sizes(work: Path, sizes: list[int], model_path: Path) -> list[dict]:
     import numpy as np
 
-    from tritex.config import resolve
+    from tritex.config.loading import resolve
     from tritex.features import extract_features
-    from tritex.mesh_io import load_mesh
-    from tritex.mesh import normalize_file, simplify_file
-    from tritex.transfer import BakeSettings, bake, feature_config_from_model, load_model, network_field, transfer_raw
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.geometry.stages import normalize_file, simplify_file
+    from tritex.transfer.apply import BakeSettings, bake, feature_config_from_model, load_model, network_field, transfer_raw
     from tritex.features.store import FeatureFile
-    from tritex.triplane import project
+    from tritex.model.triplane import project
 
     model = load_model(model_path, "cpu")
     fcfg = feature_config_from_model(model, "cpu")
@@ -61,7 +61,7 @@ def bench_sizes(work: Path, sizes: list[int], model_path: Path) -> list[dict]:
     blub = common.load_mesh(common.mesh_file("fish/blub.glb"))
     raws = {}
     for n in sizes:
-        raws[n] = work / f"size_{n}" / common.cache_key({"mesh": "fish/blub.glb", "faces": n}, ["tritex.mesh", "benchmarks/common.py"]) / "raw.glb"
+        raws[n] = work / f"size_{n}" / common.cache_key({"mesh": "fish/blub.glb", "faces": n}, ["tritex.geometry.stages", "benchmarks/common.py"]) / "raw.glb"
         raws[n].parent.mkdir(parents=True, exist_ok=True)
         if not raws[n].exists():
             common.save_glb(common.at_face_count(blub, n), raws[n])

@@ -52,7 +52,7 @@ def build_scene(path: Path, count: int, quick: bool) -> dict:
     import numpy as np
     import trimesh
 
-    from tritex.atomic import write_bytes_atomic
+    from tritex.runtime.atomic import write_bytes_atomic
 
     quads = dict(list(QUADRUPEDS.items())[: 3 if quick else None])
     fish = dict(list(FISH.items())[: 3 if quick else None])

@@ -38,9 +38,9 @@ import common  # noqa: E402
 
 
 def make_target(work: Path) -> Path:
-    from tritex.deform import smooth_warp, subdivide_sliding
+    from tritex.eval.deform import smooth_warp, subdivide_sliding
 
-    path = work / common.cache_key({"mesh": "quadrupeds/spot_cow.glb", "amplitude": 0.03, "seed": 1}, ["tritex.deform"]) / "target_raw.glb"
+    path = work / common.cache_key({"mesh": "quadrupeds/spot_cow.glb", "amplitude": 0.03, "seed": 1}, ["tritex.eval.deform"]) / "target_raw.glb"
     path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists():
         spot = common.load_mesh(common.mesh_file("quadrupeds/spot_cow.glb"))
@@ -57,18 +57,18 @@ def main(argv=None):
     import numpy as np
     import trimesh
 
-    from tritex.bake import export_glb, xatlas_uvs
-    from tritex.config import resolve
+    from tritex.transfer.bake import export_glb, xatlas_uvs
+    from tritex.config.loading import resolve
     from tritex.features import extract_features, feature_attrs
     from tritex.features.store import read_features, write_features
-    from tritex.mesh_io import load_mesh
-    from tritex.mesh import normalize_file, simplify_file
-    from tritex.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.geometry.stages import normalize_file, simplify_file
+    from tritex.model.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
     from tritex.features import settings_json as feature_settings_json
-    from tritex.transfer import (BakeSettings, bake, feature_config_from_model, load_model,
+    from tritex.transfer.apply import (BakeSettings, bake, feature_config_from_model, load_model,
                                  network_field, read_frame, transfer_raw)
-    from tritex.triplane import project
-    from tritex.model import TriTexNet
+    from tritex.model.triplane import project
+    from tritex.model.network import TriTexNet
 
     out = Path(a.out)
     work = out / "work" / "stages"

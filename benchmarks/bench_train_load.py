@@ -1,7 +1,7 @@
 """Training steps on idle cores and beside one competing CPU-bound process, per thread setting.
 
 Every measurement is a fresh process (the OpenMP wait policy is read when torch loads), set up
-like `tritex train --threads N` sets itself up (`tritex.threads`): it builds a cpu-preset Trainer
+like `tritex train --threads N` sets itself up (`tritex.runtime.threads`): it builds a cpu-preset Trainer
 on a demo source (the source's features only, a 12-view bank) and times `--steps` steps after 3
 warm-up steps. "loaded" runs it while this script keeps one competing process busy: a pure-Python
 loop, one core's worth of work, started just before and killed just after (and ending by itself
@@ -10,7 +10,7 @@ rounds, so a slow minute of a shared machine hits every setting alike.
 
 Settings:
   spin, 2 threads      torch's defaults: libgomp spins at barriers (no wait-policy variables)
-  passive, 2 threads   OMP_WAIT_POLICY=PASSIVE, GOMP_SPINCOUNT=0, KMP_BLOCKTIME=0 (tritex.threads)
+  passive, 2 threads   OMP_WAIT_POLICY=PASSIVE, GOMP_SPINCOUNT=0, KMP_BLOCKTIME=0 (tritex.runtime.threads)
   short spin, 2 threads  GOMP_SPINCOUNT=10000, KMP_BLOCKTIME=1: spin briefly, then sleep
   passive, 1 thread    passive with one thread
   tritex train         what `tritex train --threads 2` does: short spin and the ThreadTuner,
@@ -50,7 +50,7 @@ SOURCE = "demo:fish/blub.glb"
 
 def settings(threads: int) -> dict[str, tuple[int, dict, bool]]:
     """name -> (threads, wait-policy variables, thread tuner on)."""
-    from tritex.threads import PASSIVE_WAIT, SHORT_SPIN
+    from tritex.runtime.threads import PASSIVE_WAIT, SHORT_SPIN
 
     return {f"spin, {threads} threads": (threads, {}, False),
             f"passive, {threads} threads": (threads, dict(PASSIVE_WAIT), False),
@@ -61,9 +61,9 @@ def settings(threads: int) -> dict[str, tuple[int, dict, bool]]:
 
 def prepare(work: Path, source: str = SOURCE) -> dict:
     """Normalized source and its features (cpu preset), made once in `work`."""
-    from tritex.config import resolve
+    from tritex.config.loading import resolve
     from tritex.features import FeatureConfig, extract_to_file
-    from tritex.mesh import normalize_file, simplify_file
+    from tritex.geometry.stages import normalize_file, simplify_file
 
     work.mkdir(parents=True, exist_ok=True)
     files = {"mesh": work / "source.glb", "frame": work / "source.json", "features": work / "source.h5"}
@@ -77,15 +77,15 @@ def prepare(work: Path, source: str = SOURCE) -> dict:
 
 def worker(spec: dict) -> None:
     """In the measuring process: a cpu-preset Trainer, warm-up, then the timed steps (JSON on stdout)."""
-    from tritex.threads import ThreadTuner, apply_torch, settings as thread_settings
+    from tritex.runtime.threads import ThreadTuner, apply_torch, settings as thread_settings
 
     apply_torch(spec["threads"])
     import torch
 
-    from tritex.config import resolve
-    from tritex.mesh_io import load_mesh
-    from tritex.model import TriTexNet
-    from tritex.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
+    from tritex.config.loading import resolve
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.model.network import TriTexNet
+    from tritex.model.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
 
     resolved = resolve({"preset": "cpu", "model": {"head": spec.get("head", "colour")}})
     cfg = TrainConfig.from_sections(resolved)
@@ -114,7 +114,7 @@ def worker(spec: dict) -> None:
 
 
 def measure(spec: dict, wait: dict, loaded: bool, load_seconds: float) -> dict:
-    from tritex.threads import WAIT_VARS, environment
+    from tritex.runtime.threads import WAIT_VARS, environment
 
     base = {k: v for k, v in os.environ.items() if k not in WAIT_VARS}
     env = common.thread_env(spec["threads"], environment(spec["threads"], base, wait=wait))
@@ -176,7 +176,7 @@ def main(argv=None):
         f"{rounds} alternating rounds; load: one busy pure-Python process. Load average (1 min) before the "
         f"measurements: {min(loads):.2f}-{max(loads):.2f} (this script's own load included).\n",
         common.table(rows, digits={"idle_s": 3, "idle_max_s": 3, "loaded_s": 3, "loaded_max_s": 3, "loaded/idle": 2, "loaded/best idle": 2}),
-        "What each measuring process ran with (`tritex.threads.settings()`):\n",
+        "What each measuring process ran with (`tritex.runtime.threads.settings()`):\n",
         common.table(thread_rows),
         "## Machine\n\n" + common.machine_markdown(),
     ]

@@ -44,7 +44,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tritex.threads import configure  # noqa: E402
+from tritex.runtime.threads import configure  # noqa: E402
 
 configure(None)  # OpenMP's wait policy as `tritex train` sets it, before torch loads
 
@@ -56,7 +56,7 @@ def before_forwards():
     """The per-plane conv forwards as they were before issue 16 (reference code for `before`)."""
     import torch
 
-    from tritex.model import axis_context
+    from tritex.model.network import axis_context
 
     def plane(self, x):
         return torch.stack([conv(x[:, k]) for k, conv in enumerate(self.convs)], dim=1)
@@ -71,7 +71,7 @@ def before_forwards():
 @contextlib.contextmanager
 def setup(name: str):
     """The code of `before` or `after` for the block."""
-    from tritex.model import PlaneConv, TriplaneConv
+    from tritex.model.network import PlaneConv, TriplaneConv
 
     now = PlaneConv.forward, TriplaneConv.forward
     if name == "before":
@@ -85,10 +85,10 @@ def setup(name: str):
 def make_trainer(files: dict, head: str, precision: str):
     import torch
 
-    from tritex.config import resolve
-    from tritex.mesh_io import load_mesh
-    from tritex.model import TriTexNet
-    from tritex.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
+    from tritex.config.loading import resolve
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.model.network import TriTexNet
+    from tritex.model.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
 
     resolved = resolve({"preset": "cpu", "model": {"head": head}})
     cfg = TrainConfig.from_sections(resolved)
@@ -102,8 +102,8 @@ def make_trainer(files: dict, head: str, precision: str):
 
 
 def profile_steps(files: dict, head: str, steps: int, rounds: int) -> tuple[list[dict], dict]:
-    from tritex.config import resolve
-    from tritex.train import STAGES
+    from tritex.config.loading import resolve
+    from tritex.model.train import STAGES
 
     preset_precision = resolve({"preset": "cpu"})["train"]["precision"]
     trainers = {"before": make_trainer(files, head, "fp32"), "after": make_trainer(files, head, preset_precision)}
@@ -135,9 +135,9 @@ def profile_steps(files: dict, head: str, steps: int, rounds: int) -> tuple[list
 
 def make_variants(work: Path, files: dict, count: int) -> tuple[list[str], list[str]]:
     """The preset's preprocessing variants of the source (augment + features), made once."""
-    from tritex.config import resolve
+    from tritex.config.loading import resolve
     from tritex.features import FeatureConfig, extract_to_file
-    from tritex.mesh import AugmentConfig, augment_file
+    from tritex.geometry.stages import AugmentConfig, augment_file
 
     resolved = resolve({"preset": "cpu"})
     acfg = resolved["augment"]
@@ -175,7 +175,7 @@ def run_command(code: Path, files: dict, features, transforms, out: Path, steps:
         argv += ["--steps", str(steps)]
     if head != "colour":
         argv += ["--settings", json.dumps({"model": {"head": head}})]
-    from tritex.threads import WAIT_VARS
+    from tritex.runtime.threads import WAIT_VARS
 
     # not this process's wait policy: each revision's command sets up its own threads, as a user runs it
     env = {k: v for k, v in common.thread_env(threads).items() if k not in WAIT_VARS} | {"PYTHONPATH": str(code)}
@@ -212,8 +212,8 @@ def main(argv=None):
     p.add_argument("--variants", type=int, help="with --command: preprocessing variants (default the preset's 5; quick 1)")
     a = p.parse_args(argv)
     common.set_threads(a.threads)
-    from tritex.config import resolve
-    from tritex.threads import settings as thread_settings
+    from tritex.config.loading import resolve
+    from tritex.runtime.threads import settings as thread_settings
 
     out = Path(a.out)
     work = out / "work" / "train_profile"

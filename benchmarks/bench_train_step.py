@@ -1,6 +1,6 @@
 """Time and memory of one training step at a preset's sizes (cpu or paper), on the CPU or a GPU.
 
-A step is what `tritex.train.Trainer.step` does to the network: the feature triplane through the
+A step is what `tritex.model.train.Trainer.step` does to the network: the feature triplane through the
 residual blocks and the triplane-aware UNet, colour queries at every hit pixel of the step's views,
 MSE, backward and Adam. The triplane and the query points are synthetic at the preset's shapes (the
 projection and the view bank are measured by bench_projection.py / bench_stages.py), so the figure is
@@ -25,10 +25,10 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tritex.config import resolve  # noqa: E402
-from tritex.losses import make_appearance_loss, masked_mse  # noqa: E402
-from tritex.model import TriTexNet, param_groups  # noqa: E402
-from tritex.train import TrainConfig, build_model  # noqa: E402
+from tritex.config.loading import resolve  # noqa: E402
+from tritex.model.losses import make_appearance_loss, masked_mse  # noqa: E402
+from tritex.model.network import TriTexNet, param_groups  # noqa: E402
+from tritex.model.train import TrainConfig, build_model  # noqa: E402
 
 HIT_FRACTION = 0.35  # share of a view's pixels that hit a normalized mesh, measured on the demo meshes
 

@@ -32,11 +32,11 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from tritex.evaluate import markdown_table  # noqa: E402
-from tritex.atomic import write_bytes_atomic  # noqa: E402
-from tritex.mesh_io import load_mesh, save_glb  # noqa: E402
-from tritex.meshdata import Mesh  # noqa: E402
-from tritex.snakemake_runner import snakemake_command  # noqa: E402
+from tritex.eval.evaluate import markdown_table  # noqa: E402
+from tritex.runtime.atomic import write_bytes_atomic  # noqa: E402
+from tritex.geometry.mesh_io import load_mesh, save_glb  # noqa: E402
+from tritex.geometry.mesh import Mesh  # noqa: E402
+from tritex.runtime.snakemake_runner import snakemake_command  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
 DEMO = REPO / "resources" / "demo"
@@ -52,7 +52,7 @@ VENV_BIN = Path(sys.executable).parent
 
 def thread_env(threads: int | None = None, base: dict | None = None) -> dict:
     """Environment for child processes: the venv's tools first on PATH, offscreen GL, thread caps."""
-    from tritex.threads import environment
+    from tritex.runtime.threads import environment
 
     env = environment(threads, base, wait={})
     env["PATH"] = str(VENV_BIN) + os.pathsep + env.get("PATH", "")
@@ -62,7 +62,7 @@ def thread_env(threads: int | None = None, base: dict | None = None) -> dict:
 
 def set_threads(threads: int) -> None:
     """Cap this process's BLAS/OpenMP and torch threads (call before heavy imports where possible)."""
-    from tritex.threads import environment
+    from tritex.runtime.threads import environment
 
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     os.environ.update(environment(threads, wait={}))
@@ -224,7 +224,7 @@ def run_snakemake(work: Path, targets: list[str], cores: int = 2, dry_run: bool 
 
 def train_settings(config: dict) -> str:
     """The `--settings` JSON the workflow's train rule passes for `config` (see common.smk)."""
-    from tritex.config import resolve
+    from tritex.config.loading import resolve
 
     cfg = resolve(config)
     return json.dumps({k: cfg[k] for k in ("train", "model", "triplane", "seed")} | {"features": {"dims": cfg["features"]["dims"]}},
@@ -280,8 +280,8 @@ def mesh_file(rel: str) -> Path:
 def at_face_count(mesh: Mesh, faces: int) -> Mesh:
     """Bare geometry of `mesh` at about `faces` faces: subdivided (4x per pass) until it has at
     least that many, then decimated down to the budget with fast-simplification."""
-    from tritex.deform import subdivide_sliding
-    from tritex.mesh import simplify
+    from tritex.eval.deform import subdivide_sliding
+    from tritex.geometry.stages import simplify
 
     geom = mesh.bare()
     while len(geom.faces) < faces:
@@ -291,10 +291,10 @@ def at_face_count(mesh: Mesh, faces: int) -> Mesh:
 
 def distinct_variants(bases: dict[str, Mesh], count: int, seed: int = 0) -> list[tuple[str, Mesh]]:
     """`count` different shapes from a few meshes: anisotropic scale, warp, bend and rotation
-    with parameters drawn per variant (`tritex.deform`), so no two share a geometry.
+    with parameters drawn per variant (`tritex.eval.deform`), so no two share a geometry.
 
     Returns (name, bare mesh) pairs named `<base>_<index>`, cycling over the bases."""
-    from tritex.deform import anisotropic_scale, bend, small_rotation, smooth_warp
+    from tritex.eval.deform import anisotropic_scale, bend, small_rotation, smooth_warp
 
     rng = np.random.default_rng(seed)
     names = list(bases)
@@ -329,15 +329,15 @@ def save_meshes(items: list[tuple[str, Mesh]], folder: Path) -> dict[str, str]:
 # cache keys: every cache under results/bench/work lives under the key of the code and settings that made it
 
 # What trains a model from prepared files, and what prepares them (normalize, simplify, features).
-TRAIN_MODULES = ["tritex.train", "tritex.config"]
-PREPARE_MODULES = ["tritex.mesh", "tritex.features"]
+TRAIN_MODULES = ["tritex.model.train", "tritex.config.loading"]
+PREPARE_MODULES = ["tritex.geometry.stages", "tritex.features"]
 
 
 def cache_key(settings: dict, modules: list[str]) -> str:
     """16 hex digits: the settings as canonical JSON, and the source of `modules`: `tritex.*` modules with
-    everything they import (tritex/codeversion.py, as the workflow's rule versions), or repo-relative files
+    everything they import (tritex/runtime/codeversion.py, as the workflow's rule versions), or repo-relative files
     (`benchmarks/common.py`). A cache stored under its key is reused only by the same code and settings."""
-    from tritex.codeversion import modules_digest
+    from tritex.runtime.codeversion import modules_digest
 
     h = hashlib.sha256(json.dumps(settings, sort_keys=True, separators=(",", ":"), default=str).encode())
     h.update(modules_digest([m for m in modules if m.startswith("tritex")], REPO / "tritex").encode())
@@ -359,12 +359,12 @@ def repo_rel(path) -> str:
 def tiny_model(work: Path, source_path, steps: int, view_bank: int = 12, threads: int = 2) -> Path:
     """Train a cpu-preset model on one source for a few steps (cached in work/<cache key>/model.pt).
 
-    Uses the package's own path: normalize, simplify, geometric features, `tritex.train.train`
+    Uses the package's own path: normalize, simplify, geometric features, `tritex.model.train.train`
     without augmented variants, so the checkpoint is the same kind the workflow writes."""
-    from tritex.config import resolve
+    from tritex.config.loading import resolve
     from tritex.features import FeatureConfig, extract_to_file
-    from tritex.mesh import normalize_file, simplify_file
-    from tritex.train import TrainConfig, train
+    from tritex.geometry.stages import normalize_file, simplify_file
+    from tritex.model.train import TrainConfig, train
 
     settings = {"source": repo_rel(source_path), "steps": steps, "view_bank": view_bank, "preset": "cpu"}
     work = Path(work) / cache_key(settings, TRAIN_MODULES + PREPARE_MODULES)
@@ -407,7 +407,7 @@ def gt_benchmark(work: Path, quick: bool, deformations=None, sources=None) -> tu
     Each source mesh is its own workflow category (its targets are its own deformed copies, the
     only ones with a ground truth). Returns (config, pairs); a pair is {category (benchmark),
     wf_category, source, target, gt, bare}. `sources` keeps only those source meshes."""
-    from tritex.deform import make_benchmark
+    from tritex.eval.deform import make_benchmark
 
     work = Path(work)
     deformations = list(deformations or (GT_DEFORMATIONS[:1] if quick else GT_DEFORMATIONS))
@@ -418,7 +418,7 @@ def gt_benchmark(work: Path, quick: bool, deformations=None, sources=None) -> tu
                 continue
             src = str(mesh_file(rel))
             spec = {"meshes": {name: src}, "deformations": deformations, "seed": 0}
-            folder = work / "gt" / name / cache_key(spec | {"meshes": {name: repo_rel(src)}}, ["tritex.deform"])
+            folder = work / "gt" / name / cache_key(spec | {"meshes": {name: repo_rel(src)}}, ["tritex.eval.deform"])
             manifest = folder / "manifest.json"
             if manifest.exists():
                 rows = json.loads(manifest.read_text())
@@ -458,7 +458,7 @@ def gt_prepared(pair: dict, work: Path) -> dict:
 
 def gt_inputs(pairs: list[dict], config: dict) -> list[str]:
     """Workflow outputs that prepare every asset of the benchmark and the sources' variants."""
-    from tritex.config import resolve
+    from tritex.config.loading import resolve
 
     count = resolve(config)["augment"]["count"]
     out = []
@@ -471,8 +471,8 @@ def gt_inputs(pairs: list[dict], config: dict) -> list[str]:
 
 
 def score_result(pair: dict, work: Path, result_glb, size: int, inception: str = "", clip: str = "") -> dict:
-    """`tritex.evaluate.evaluate_pair` of one result against the pair's ground truth (10 views)."""
-    from tritex.evaluate import evaluate_pair
+    """`tritex.eval.evaluate.evaluate_pair` of one result against the pair's ground truth (10 views)."""
+    from tritex.eval.evaluate import evaluate_pair
 
     files = gt_prepared(pair, work)
     return evaluate_pair(files["source"], result_glb, files["frame"], pair["gt"], size, inception, clip)
@@ -483,8 +483,8 @@ METRICS = ("psnr", "ssim", "delta_e", "sharpness", "hist_to_source", "sifid", "c
 
 def category_summary(rows: list[dict], group_key: str) -> list[dict]:
     """Per value of `group_key` (method or variant): means per category, then across categories
-    (`tritex.metrics.average_by_category`), one row per (group, category) plus its ALL row."""
-    from tritex.metrics.aggregate import average_by_category
+    (`tritex.eval.metrics.average_by_category`), one row per (group, category) plus its ALL row."""
+    from tritex.eval.metrics.protocol import average_by_category
 
     out = []
     for group in dict.fromkeys(r[group_key] for r in rows):

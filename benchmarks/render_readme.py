@@ -357,7 +357,7 @@ def keypoints_starts(res):
 def keypoints_torn(res):
     """The torn-map warning's threshold against the pairs the keypoints call wrong (a swap, or PCK@10 % under 0.5)."""
     sys.path.insert(0, str(REPO))
-    from tritex.correspond import TORN_SHARE
+    from tritex.transfer.correspond import TORN_SHARE
 
     pairs = [r for r in rows(_table(res, "keypoints", "pairs")) if r["method"] == "fmap"]
     wrong = [r for r in pairs if int(r["swaps"]) > 0 or float(r["pck10"]) < 0.5]

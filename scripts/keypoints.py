@@ -126,7 +126,7 @@ RULES = {"quadrupeds": quadruped, "fish": fish, "birds": bird, "humanoids": huma
 
 def collection() -> dict[str, dict]:
     """Every mesh of resources/meshes: {name: {category, file, rotate_y, keypoints}}."""
-    from tritex.mesh import normalize
+    from tritex.geometry.stages import normalize
 
     out = {}
     for path in sorted(MESHES.glob("*/*.glb")):

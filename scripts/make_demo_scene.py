@@ -23,7 +23,7 @@ DEMO = REPO / "resources" / "demo"
 OUT = DEMO / "scenes" / "farm.glb"
 
 sys.path.insert(0, str(REPO))
-from tritex.atomic import write_bytes_atomic  # noqa: E402
+from tritex.runtime.atomic import write_bytes_atomic  # noqa: E402
 
 # geometry name -> (file, body length in metres along the mesh's long axis z)
 ASSETS = {

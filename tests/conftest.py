@@ -8,7 +8,7 @@ import pytest
 # Skips other than the allowed ones (tests/allowed_skips.py) fail the run when CI=true.
 from allowed_skips import pytest_configure, pytest_sessionfinish, pytest_terminal_summary  # noqa: F401
 
-from tritex import snakemake_runner
+from tritex.runtime import snakemake_runner
 
 REPO = Path(__file__).resolve().parents[1]
 MESHES = REPO / "resources" / "meshes"
@@ -47,7 +47,7 @@ def rng():
 @pytest.fixture(scope="module")
 def normalized_fish(tmp_path_factory):
     """A folder holding fish3 normalized, as the workflow's first stage writes it: n.glb and n.json."""
-    from tritex.mesh import normalize_file
+    from tritex.geometry.stages import normalize_file
 
     tmp = tmp_path_factory.mktemp("fish")
     normalize_file(shared_mesh("fish/quaternius_fish3.glb"), tmp / "n.glb", tmp / "n.json")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from tritex.bake import (
+from tritex.transfer.bake import (
     ValidatorMissing,
     bake_texture,
     bake_vertex_colors,
@@ -18,9 +18,9 @@ from tritex.bake import (
     rasterize_uv,
     validate_gltf,
 )
-from tritex.mesh_io import load_mesh
-from tritex.meshdata import Mesh
-from tritex.render import sample_texture, srgb_to_linear
+from tritex.geometry.mesh_io import load_mesh
+from tritex.geometry.mesh import Mesh
+from tritex.render.images import sample_texture, srgb_to_linear
 
 MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 Q = 1.0 / 255.0
@@ -158,8 +158,8 @@ def test_baked_texture_matches_field_at_random_surface_points():
 
 
 def test_renderer_reads_the_baked_texture_back():
-    """tritex.render samples texel centres unmixed and sees the field through albedo()."""
-    from tritex.render import albedo
+    """tritex.render.images samples texel centres unmixed and sees the field through albedo()."""
+    from tritex.render.images import albedo
 
     mesh = height_field()
     baked = bake_texture(mesh, smooth_field, size=128)

@@ -199,7 +199,7 @@ def test_standalone_gallery_for_snakemake_report(run_dir, browser):
 def test_hundred_targets_load_only_what_is_in_view(run_dir, browser, tmp_path):
     """A category of 100 targets: viewers get their model only near the screen and let it go
     after, so the models held stay a screenful however long the page."""
-    from tritex.report import build_gallery
+    from tritex.report.gallery import build_gallery
 
     result = next((run_dir / "results" / "transfer").rglob("*.glb"))
     source = run_dir / "results" / "normalized" / "clownfish.glb"

@@ -27,8 +27,8 @@ import trimesh
 import yaml
 
 from conftest import DEMO, REPO, run_snakemake, tool_env
-from tritex.mesh_io import load_mesh
-from tritex.snakemake_runner import snakemake_command
+from tritex.geometry.mesh_io import load_mesh
+from tritex.runtime.snakemake_runner import snakemake_command
 
 # Installed by scripts/setup.sh (the `cluster` extra): missing, collection fails here instead of skipping.
 import snakemake_executor_plugin_cluster_generic  # noqa: E402,F401

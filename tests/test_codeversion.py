@@ -1,11 +1,11 @@
-"""Rule versions follow the code: tritex/codeversion.py hashes what each subcommand runs."""
+"""Rule versions follow the code: tritex/runtime/codeversion.py hashes what each subcommand runs."""
 
 import re
 import shutil
 import time
 
 from conftest import REPO
-from tritex.codeversion import code_versions
+from tritex.runtime.codeversion import code_versions
 
 
 def package_copy(tmp_path):
@@ -18,11 +18,11 @@ def test_a_module_change_changes_the_rules_that_reach_it_and_no_other(tmp_path):
     root = package_copy(tmp_path)
     before = code_versions(root)
     assert before == code_versions(REPO / "tritex")  # the copy hashes like the original: paths are relative
-    with open(root / "bake.py", "a") as fh:
+    with open(root / "transfer" / "bake.py", "a") as fh:
         fh.write("\n# a change\n")
     after = code_versions(root)
     changed = {name for name in before if before[name] != after[name]}
-    assert {"transfer", "correspond", "sheet", "gallery"} <= changed  # transfer.py imports bake
+    assert {"transfer", "correspond", "sheet", "gallery"} <= changed  # transfer/apply.py imports bake
     assert not changed & {"normalize", "simplify", "augment", "scene-plan", "features", "evaluate"}, changed
 
 
@@ -30,7 +30,7 @@ def test_a_subcommand_change_changes_only_its_rule(tmp_path):
     root = package_copy(tmp_path)
     before = code_versions(root)
     cli = (root / "cli.py").read_text()
-    line = "from .mesh import simplify_file\n"
+    line = "from tritex.geometry.stages import simplify_file\n"
     assert cli.count(line) == 1
     (root / "cli.py").write_text(cli.replace(line, line.replace("\n", "  # changed\n")))
     after = code_versions(root)
@@ -40,7 +40,7 @@ def test_a_subcommand_change_changes_only_its_rule(tmp_path):
 def test_a_data_file_a_module_names_counts(tmp_path):
     root = package_copy(tmp_path)
     before = code_versions(root)
-    with open(root / "gallery.js", "a") as fh:
+    with open(root / "report" / "gallery.js", "a") as fh:
         fh.write("\n// a change\n")
     after = code_versions(root)
     assert before["gallery"] != after["gallery"] and before["normalize"] == after["normalize"]
@@ -73,16 +73,16 @@ def test_every_rule_versions_the_subcommand_it_runs():
 
 def test_benchmark_cache_keys_follow_the_modules_they_name(tmp_path):
     """benchmarks/common.py::cache_key hashes modules_digest: a module's import closure, nothing else."""
-    from tritex.codeversion import modules_digest
+    from tritex.runtime.codeversion import modules_digest
 
     root = package_copy(tmp_path)
-    before = modules_digest(["tritex.deform"], root)
-    with open(root / "bake.py", "a") as fh:
+    before = modules_digest(["tritex.eval.deform"], root)
+    with open(root / "transfer" / "bake.py", "a") as fh:
         fh.write("\n# a change deform does not reach\n")
-    assert modules_digest(["tritex.deform"], root) == before
-    with open(root / "mesh.py", "a") as fh:  # deform imports mesh
+    assert modules_digest(["tritex.eval.deform"], root) == before
+    with open(root / "geometry" / "mesh.py", "a") as fh:  # deform imports the mesh type
         fh.write("\n# a change it reaches\n")
-    assert modules_digest(["tritex.deform"], root) != before
+    assert modules_digest(["tritex.eval.deform"], root) != before
 
 
 def test_snakemake_reruns_a_job_after_a_change_to_its_code(tmp_path):
@@ -117,10 +117,10 @@ def test_snakemake_reruns_a_job_after_a_change_to_its_code(tmp_path):
 
     snakemake()
     assert "Nothing to be done" in snakemake("-n")
-    with open(repo / "tritex" / "bake.py", "a") as fh:
+    with open(repo / "tritex" / "transfer" / "bake.py", "a") as fh:
         fh.write("\n# a change normalize does not reach\n")
     assert "Nothing to be done" in snakemake("-n")
-    with open(repo / "tritex" / "mesh.py", "a") as fh:
+    with open(repo / "tritex" / "geometry" / "stages.py", "a") as fh:
         fh.write("\n# a change normalize reaches\n")
     planned = snakemake("-n")
     assert "normalize" in planned and "Nothing to be done" not in planned, planned[-2000:]

@@ -154,7 +154,7 @@ def test_a_yaml_alias_bomb_is_one_line_before_any_job(tmp_path):
 
 def test_yaml_anchors_of_an_honest_size_still_load(tmp_path):
     """The control: aliases are allowed; only what they expand to is capped."""
-    from tritex.config import load_yaml
+    from tritex.config.loading import load_yaml
 
     cfg = tmp_path / "config.yaml"
     cfg.write_text(f"categories:\n  fish: {{sources: &src {{blub: {BLUB}}}, targets: {{shark: {SHARK}}}}}\n"

@@ -11,30 +11,30 @@ import pytest
 import trimesh
 
 from conftest import DEMO, REPO, shared_mesh, tool_env
-from tritex.correspond import (project_to_triangles, read_map,
+from tritex.transfer.correspond import (project_to_triangles, read_map,
                                rotation_angle_deg, similarity_fit, write_map)
-from tritex.bake import export_glb
-from tritex.deform import bend, fatter_body, load_normalized, remesh, renormalize, rotated_bend, small_rotation, turn
-from tritex.mesh import rotation_matrix, transformed
-from tritex.render import albedo
-from tritex.evaluate import evaluate_pair
+from tritex.transfer.bake import export_glb
+from tritex.eval.deform import bend, fatter_body, load_normalized, remesh, renormalize, rotated_bend, small_rotation, turn
+from tritex.geometry.stages import rotation_matrix, transformed
+from tritex.render.images import albedo
+from tritex.eval.evaluate import evaluate_pair
 from tritex.features import FeatureConfig
 from tritex.features.spectral import compute_spectral, locate
 from tritex.features.store import read_features
-from tritex.errors import MeshError
-from tritex.mesh_io import save_glb
-from tritex.meshdata import Mesh
-from tritex.mesh_io import load_mesh
-from tritex.meshdata import merge
-from tritex.pieces import piece_labels
-from tritex.probe import position_coded
-from tritex.transfer import BakeSettings, MapLookup, SourceAsset, bake, correspondence, prepare_raw, read_frame, transfer_one, transfer_raw
+from tritex.runtime.errors import MeshError
+from tritex.geometry.mesh_io import save_glb
+from tritex.geometry.mesh import Mesh
+from tritex.geometry.mesh_io import load_mesh
+from tritex.geometry.mesh import merge
+from tritex.geometry.pieces import piece_labels
+from tritex.eval.probe import position_coded
+from tritex.transfer.apply import BakeSettings, MapLookup, SourceAsset, bake, correspondence, prepare_raw, read_frame, transfer_one, transfer_raw
 
 # Measured on the bent clownfish (quaternius_fish3, 1374 spectral vertices after refinement), AMD EPYC,
 # 2026-12-17: mean error of the map 0.0065 of the unit box (the registration's images, snapped to the
 # spectral map's where the two agree); the bound leaves room for other CPUs' eigensolvers.
 MAP_ERROR_BOUND = 0.012
-# The same fish 1.5 times fatter in its middle (tritex.deform.fatter_body): mean error 0.0025, measured as above.
+# The same fish 1.5 times fatter in its middle (tritex.eval.deform.fatter_body): mean error 0.0025, measured as above.
 PARTWISE_ERROR_BOUND = 0.006
 SELF_PSNR_DB = 35.0  # fmap self-transfer of Spot measured at 49-60+ dB (resampling only)
 ROTATION_BOUND_DEG = 2.0
@@ -223,9 +223,9 @@ def test_a_piece_without_counterpart_takes_the_nearest_surface_and_says_so(tmp_p
 
 
 def test_too_many_pieces_are_mapped_as_one_surface_with_a_warning(tmp_path, capfd, monkeypatch):
-    import tritex.correspond
+    import tritex.transfer.correspond
 
-    monkeypatch.setattr(tritex.correspond, "MAX_PIECES", 2)  # a real asset needs 400 to get there
+    monkeypatch.setattr(tritex.transfer.correspond, "MAX_PIECES", 2)  # a real asset needs 400 to get there
     src_files = prepared(tmp_path, "source", _with_eyes(_head(), 0.05))
     tgt_files = prepared(tmp_path, "target", _with_eyes(_head(), 0.05))
     dense = correspondence(read_features(src_files[1]), read_features(tgt_files[1]), src_files[1], tgt_files[1])

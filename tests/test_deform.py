@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from conftest import shared_mesh
-from tritex.deform import (
+from tritex.eval.deform import (
     DEFORMATIONS,
     anisotropic_scale,
     bend,
@@ -20,10 +20,10 @@ from tritex.deform import (
     small_rotation,
     smooth_warp,
 )
-from tritex.errors import MeshError
-from tritex.mesh_io import load_mesh, save_glb
-from tritex.meshdata import Material, Mesh
-from tritex.render import albedo
+from tritex.runtime.errors import MeshError
+from tritex.geometry.mesh_io import load_mesh, save_glb
+from tritex.geometry.mesh import Material, Mesh
+from tritex.render.images import albedo
 
 SHAPE_CHANGES = ["aniso", "warp", "bend", "rotate"]
 

@@ -7,8 +7,8 @@ import yaml
 
 from conftest import REPO, run_snakemake, shared_mesh
 from tritex.cli import main
-from tritex.config import asset_table, resolve, validate
-from tritex.errors import ConfigError
+from tritex.config.loading import asset_table, resolve, validate
+from tritex.runtime.errors import ConfigError
 
 
 def run_cli(capsys, *argv):

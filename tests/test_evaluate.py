@@ -11,11 +11,11 @@ import yaml
 from conftest import shared_mesh
 from test_metrics import TINY_VISION, random_inception_file
 from tritex.cli import main
-from tritex.deform import make_benchmark
-from tritex.evaluate import evaluate_pair, write_table
-from tritex.mesh_io import load_mesh, save_glb
-from tritex.mesh import normalize_file
-from tritex.provenance import make_record, stamped
+from tritex.eval.deform import make_benchmark
+from tritex.eval.evaluate import evaluate_pair, write_table
+from tritex.geometry.mesh_io import load_mesh, save_glb
+from tritex.geometry.stages import normalize_file
+from tritex.geometry.provenance import make_record, stamped
 
 
 @pytest.fixture(scope="module")

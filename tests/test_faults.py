@@ -1,6 +1,6 @@
 """Faults: kill -9 mid-training and mid-write, read-only and full disks, parallel writers.
 
-What a crash leaves behind, by design (`tritex.atomic.atomic_path`): outputs are written to a hidden
+What a crash leaves behind, by design (`tritex.runtime.atomic.atomic_path`): outputs are written to a hidden
 temporary file beside the target, `.<name>.<random><suffix>`, and renamed over the target only
 when complete. A SIGKILL cannot run cleanup, so such a hidden temporary file may stay behind; a
 file under the final name is always either absent, the previous good one, or the new complete one.
@@ -25,9 +25,9 @@ import trimesh
 
 from conftest import DEMO, REPO, run_snakemake, tool_env
 from tritex.cli import main as cli_main
-from tritex.atomic import atomic_path, write_bytes_atomic
-from tritex.mesh_io import load_mesh
-from tritex.snakemake_runner import snakemake_command
+from tritex.runtime.atomic import atomic_path, write_bytes_atomic
+from tritex.geometry.mesh_io import load_mesh
+from tritex.runtime.snakemake_runner import snakemake_command
 
 CLOWNFISH = DEMO / "fish" / "clownfish.glb"
 
@@ -71,7 +71,7 @@ def train_inputs(tmp_path_factory):
     """normalize -> simplify -> features for the source and one augmented variant, as the workflow does."""
     from tritex.features import FeatureConfig, extract_features, feature_attrs
     from tritex.features.store import write_features
-    from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file
+    from tritex.geometry.stages import AugmentConfig, augment_file, normalize_file, simplify_file
     from tritex.features import settings_json as feature_settings_json
 
     tmp = tmp_path_factory.mktemp("faults_train")
@@ -94,7 +94,7 @@ def train_cmd(inputs: Path, out: Path) -> list[str]:
 
 @pytest.mark.slow  # 10 s on an idle Xeon
 def test_kill_9_during_training_resumes_from_the_saved_step(train_inputs, tmp_path):
-    from tritex.checkpoint import load_checkpoint
+    from tritex.model.checkpoint import load_checkpoint
 
     out = tmp_path / "killed" / "model.pt"
     ref = tmp_path / "straight" / "model.pt"
@@ -363,7 +363,7 @@ def _write_hdf5(path):
 
 
 def _write_checkpoint(path):
-    from tritex.checkpoint import save_checkpoint
+    from tritex.model.checkpoint import save_checkpoint
 
     save_checkpoint(path, {"weights": torch.zeros(100_000)})
 
@@ -465,7 +465,7 @@ CONCURRENT_WRITER = textwrap.dedent(
     """
     import os, sys, time
     from pathlib import Path
-    from tritex.atomic import write_bytes_atomic
+    from tritex.runtime.atomic import write_bytes_atomic
 
     path, byte, size, go = sys.argv[1], sys.argv[2].encode(), int(sys.argv[3]), Path(sys.argv[4])
     data = byte * size

@@ -23,13 +23,13 @@ from tritex.features import (
     extract_features,
     feature_attrs,
 )
-from tritex.features.aggregate import bilinear_cells, render_views, unproject_to_vertices
+from tritex.features.fusion import bilinear_cells, render_views, unproject_to_vertices
 from tritex.features.geometric import channel_names, geometric_features, vertex_areas, weld
 from tritex.features.pca import PCA, fit_pca, pca_colors
 from tritex.features.store import read_features, write_features
-from tritex.errors import MeshError
-from tritex.mesh_io import load_mesh
-from tritex.meshdata import Mesh
+from tritex.runtime.errors import MeshError
+from tritex.geometry.mesh_io import load_mesh
+from tritex.geometry.mesh import Mesh
 
 
 def _normalized(mesh: Mesh) -> Mesh:

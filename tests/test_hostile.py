@@ -19,10 +19,10 @@ import trimesh
 
 from conftest import shared_mesh
 from tritex.cli import main
-from tritex.errors import MeshError, MeshWarning
-from tritex.mesh_io import load_mesh
-from tritex.settings import Limits
-from tritex.mesh import normalize_file
+from tritex.runtime.errors import MeshError, MeshWarning
+from tritex.geometry.mesh_io import load_mesh
+from tritex.config.settings import Limits
+from tritex.geometry.stages import normalize_file
 
 TET_V = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
 TET_F = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]

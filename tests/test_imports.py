@@ -17,8 +17,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "tritex"
 
 # Modules the Snakefile imports in any Python that runs Snakemake: standard library, PyYAML and
 # jsonschema only, never numpy, torch or trimesh at import time.
-LIGHT = ("tritex.config", "tritex.settings", "tritex.errors", "tritex.atomic", "tritex.objaverse",
-         "tritex.gltf_header", "tritex.snakemake_runner")
+LIGHT = ("tritex.config.loading", "tritex.config.settings", "tritex.runtime.errors", "tritex.runtime.atomic", "tritex.config.objaverse",
+         "tritex.geometry.gltf_header", "tritex.runtime.snakemake_runner")
 HEAVY = ("numpy", "torch", "trimesh", "scipy", "PIL")
 
 
@@ -80,7 +80,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 
 def test_the_package_has_modules():
-    assert "tritex.config" in MODULES and "tritex.cli" in MODULES and len(MODULES) > 30
+    assert "tritex.config.loading" in MODULES and "tritex.cli" in MODULES and len(MODULES) > 30
 
 
 @pytest.mark.slow  # a fresh interpreter per module: 23 s on an idle Xeon

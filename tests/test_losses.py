@@ -3,8 +3,8 @@ import pytest
 import torch
 from scipy import ndimage
 
-from tritex import losses as L
-from tritex.errors import MeshError
+from tritex.model import losses as L
+from tritex.runtime.errors import MeshError
 
 torch.set_num_threads(1)
 H = 48
@@ -92,7 +92,7 @@ def test_gram_network_is_deterministic_and_frozen():
 
 
 def test_ssim_loss_matches_metric():
-    from tritex.metrics.image import masked_ssim
+    from tritex.eval.metrics.image import masked_ssim
 
     gt, _, blurred = cases()
     m = mask()

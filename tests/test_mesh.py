@@ -7,10 +7,10 @@ import pytest
 import trimesh
 
 from conftest import shared_mesh
-from tritex.mesh_io import load_mesh, save_glb
-from tritex.provenance import read_record
-from tritex.meshdata import Material, Mesh
-from tritex.mesh import (
+from tritex.geometry.mesh_io import load_mesh, save_glb
+from tritex.geometry.provenance import read_record
+from tritex.geometry.mesh import Material, Mesh
+from tritex.geometry.stages import (
     AugmentConfig,
     augment_file,
     augmentation_transform,
@@ -18,8 +18,8 @@ from tritex.mesh import (
     normalize_file,
     simplify_file,
 )
-from tritex.simplify import simplify
-from tritex.render import albedo
+from tritex.geometry.cleanup import simplify
+from tritex.render.images import albedo
 
 
 def surface_colors(mesh: Mesh, points: np.ndarray) -> np.ndarray:

@@ -6,11 +6,11 @@ import pytest
 import torch
 from scipy import ndimage
 
-from tritex.metrics.aggregate import average_by_category
-from tritex.metrics.colour import ciede2000, srgb_to_lab
-from tritex.metrics.image import delta_e, lab_histogram_distance, masked_psnr, masked_ssim, mean_gradient_magnitude, sharpness_ratio
-from tritex.metrics.models import clip_similarity, clip_similarity_views, frechet_distance, InceptionStem, load_clip, load_inception_stem, sifid, sifid_views
-from tritex.errors import MeshError
+from tritex.eval.metrics.protocol import average_by_category
+from tritex.eval.metrics.colour import ciede2000, srgb_to_lab
+from tritex.eval.metrics.image import delta_e, lab_histogram_distance, masked_psnr, masked_ssim, mean_gradient_magnitude, sharpness_ratio
+from tritex.eval.metrics.models import clip_similarity, clip_similarity_views, frechet_distance, InceptionStem, load_clip, load_inception_stem, sifid, sifid_views
+from tritex.runtime.errors import MeshError
 
 torch.set_num_threads(1)
 

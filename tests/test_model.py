@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from tritex import triplane as tp
-from tritex.model import (
+from tritex.model import triplane as tp
+from tritex.model.network import (
     ModelConfig,
     PlaneConv,
     TriplaneConv,

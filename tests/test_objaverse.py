@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tritex import objaverse as ov
-from tritex.config import asset_table, resolve, validate
-from tritex.errors import ConfigError
+from tritex.config import objaverse as ov
+from tritex.config.loading import asset_table, resolve, validate
+from tritex.runtime.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = REPO / "config" / "paper_benchmark.yaml"

@@ -245,8 +245,8 @@ def test_a_file_in_out_that_is_not_an_earlier_result_is_not_replaced(tmp_path):
 def test_a_result_stays_known_as_ours_until_someone_edits_it(tmp_path):
     """What a run handed out is recognised by its record, not by the cached transfer behind it, which a
     later run with another method rewrites even when that run then fails."""
-    from tritex.errors import ConfigError
-    from tritex.oneshot import HANDED_OUT, check_no_foreign_files, record_handed_out
+    from tritex.runtime.errors import ConfigError
+    from tritex.runtime.oneshot import HANDED_OUT, check_no_foreign_files, record_handed_out
 
     result, other = tmp_path / "shark.glb", tmp_path / "clownfish.glb"
     result.write_bytes(b"the fmap result")
@@ -278,7 +278,7 @@ def test_a_target_no_map_fits_is_refused_before_the_run(tmp_path):
 
 def test_failure_message_reads_only_the_error_block(tmp_path):
     """What follows an error block in Snakemake's log (the next job's wildcards and log) is not the failed job's."""
-    from tritex.supervise import failure_message
+    from tritex.runtime.supervise import failure_message
 
     (tmp_path / ".snakemake" / "log").mkdir(parents=True)
     (tmp_path / "results" / "logs").mkdir(parents=True)

@@ -8,11 +8,11 @@ from conftest import MESHES, shared_mesh
 from tritex.features import FeatureConfig
 from tritex.features.spectral import locate
 from tritex.features.store import read_features
-from tritex.mesh import normalize
-from tritex.mesh_io import load_mesh
-from tritex.probe import SWAP_DISTANCE, decoded, encoded, keypoint_scores, position_coded
-from tritex.render import albedo
-from tritex.transfer import BakeSettings, SourceAsset, prepare_raw, read_frame, transfer_one
+from tritex.geometry.stages import normalize
+from tritex.geometry.mesh_io import load_mesh
+from tritex.eval.probe import SWAP_DISTANCE, decoded, encoded, keypoint_scores, position_coded
+from tritex.render.images import albedo
+from tritex.transfer.apply import BakeSettings, SourceAsset, prepare_raw, read_frame, transfer_one
 
 
 def test_the_code_is_the_position_and_survives_interpolation():

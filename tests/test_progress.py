@@ -3,7 +3,7 @@
 import io
 import sys
 
-from tritex.progress import Progress, follow
+from tritex.runtime.progress import Progress, follow
 
 # Excerpts of a real `snakemake --cores 2` log (the tiny config of test_workflow.py), in order.
 LOG = """\

@@ -6,11 +6,11 @@ import struct
 import pytest
 
 from conftest import shared_mesh
-from tritex.bake import export_glb, validate_gltf
+from tritex.transfer.bake import export_glb, validate_gltf
 from tritex.cli import main
-from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file
-from tritex.mesh_io import load_mesh
-from tritex.provenance import check_transfer, make_record, read_record, settings_hash, stamped
+from tritex.geometry.stages import AugmentConfig, augment_file, normalize_file, simplify_file
+from tritex.geometry.mesh_io import load_mesh
+from tritex.geometry.provenance import check_transfer, make_record, read_record, settings_hash, stamped
 
 
 def chunks(path) -> tuple[dict, bytes]:

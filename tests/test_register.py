@@ -3,7 +3,7 @@ torn-map measure its warning reads."""
 
 import numpy as np
 
-from tritex.register import RegisterSettings, _paired_tips
+from tritex.transfer.register import RegisterSettings, _paired_tips
 
 # A pig's short tail after the coarse stages, beside a cat's hip (a tip off the midline, nearer)
 # and the cat's tail pointing up (on the midline, further): the pair the keypoint benchmark found swapped.
@@ -34,7 +34,7 @@ def test_a_scattered_map_tears_past_the_warning_and_a_smooth_one_tears_nothing()
     import trimesh
     from types import SimpleNamespace
 
-    from tritex.correspond import TORN_SHARE, torn_fraction
+    from tritex.transfer.correspond import TORN_SHARE, torn_fraction
 
     sphere = trimesh.creation.icosphere(subdivisions=3)
     target = SimpleNamespace(vertices=np.asarray(sphere.vertices), faces=np.asarray(sphere.faces))

@@ -7,10 +7,10 @@ import pytest
 import trimesh
 from scipy.ndimage import map_coordinates
 
-from tritex.cameras import Camera, eval_views, fibonacci_views, random_views
-from tritex.mesh_io import load_mesh
-from tritex.meshdata import Material, Mesh
-from tritex.render import (
+from tritex.render.cameras import Camera, eval_views, fibonacci_views, random_views
+from tritex.geometry.mesh_io import load_mesh
+from tritex.geometry.mesh import Material, Mesh
+from tritex.render.images import (
     RayCaster,
     albedo,
     gbuffer,
@@ -32,7 +32,7 @@ def _normalized(mesh: Mesh) -> Mesh:
 
 
 def _encode(x):
-    """sRGB encoding written out independently of tritex.render."""
+    """sRGB encoding written out independently of tritex.render.images."""
     x = np.clip(x, 0, 1)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 

@@ -11,9 +11,9 @@ from PIL import Image
 
 from tritex.features import FeatureConfig, feature_attrs
 from tritex.features.store import write_features
-from tritex.errors import MeshError
-from tritex.mesh_io import load_mesh
-from tritex.report import (
+from tritex.runtime.errors import MeshError
+from tritex.geometry.mesh_io import load_mesh
+from tritex.report.gallery import (
     asset_sheet,
     build_gallery,
     feature_picture,
@@ -299,7 +299,7 @@ def test_gallery_rows_show_every_method_scores_and_toggles(tmp_path, monkeypatch
     (made up here: this branch's workflow runs one method)."""
     from conftest import DEMO
 
-    from tritex.viewer import standalone_page
+    from tritex.report.viewer import standalone_page
 
     monkeypatch.chdir(tmp_path)
     source = DEMO / "fish" / "blub.glb"

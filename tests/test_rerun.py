@@ -1,7 +1,7 @@
 """Change detection covers the whole settings tree: editing any setting reruns exactly the rules that read it.
 
 The table below is written by hand from what each stage does, not read off the workflow: for every
-leaf of `tritex.settings.Settings` (and the seed) a new valid value and the rules whose jobs must
+leaf of `tritex.config.settings.Settings` (and the seed) a new valid value and the rules whose jobs must
 rerun because of it. The slow test runs a small workflow once, then changes one leaf at a time
 and asks Snakemake, by dry run, which jobs would run and why. A job that reruns only because an
 upstream job does ("input files updated by another job") is the DAG's doing and is not counted.
@@ -16,7 +16,7 @@ import yaml
 
 from conftest import run_snakemake
 from test_workflow import tiny_project, write_config
-from tritex.settings import Settings
+from tritex.config.settings import Settings
 
 # Rules that rerun when a transfer's own settings change: the target's results and the scene's parts.
 TRANSFERS = {"transfer", "transfer_compare", "scene_transfer"}

@@ -10,11 +10,11 @@ import pytest
 import trimesh
 
 from tritex.cli import main
-from tritex.correspond import read_map
-from tritex.errors import MeshError
+from tritex.transfer.correspond import read_map
+from tritex.runtime.errors import MeshError
 from tritex.features import FeatureConfig, feature_attrs
 from tritex.features.store import read_features, write_features
-from tritex.triplane import load_triplane, save_triplane
+from tritex.model.triplane import load_triplane, save_triplane
 
 SECRET = b"root:x:0:0:root:/root:/bin/bash\n" * 8  # what an external dataset would read back as features
 
@@ -120,7 +120,7 @@ def test_a_hostile_feature_file_is_one_line_and_nothing_is_written(tmp_path, cap
 
 
 def honest_map(path, n=6):
-    from tritex.correspond import DenseMap, write_map
+    from tritex.transfer.correspond import DenseMap, write_map
 
     dense = DenseMap(np.zeros((n, 3)), np.zeros(n, np.int64), np.full((n, 3), 1 / 3), np.zeros((n, 3)), np.eye(4), np.eye(4),
                      "intrinsic", 0.0, np.eye(4), np.zeros((n, 3)), np.ones((1, 1), bool))
@@ -157,10 +157,10 @@ def test_a_triplane_file_reads_no_shape_it_does_not_hold(tmp_path):
 
 def test_a_filter_hdf5_does_not_build_in_is_refused(tmp_path, monkeypatch):
     """A third-party filter would make HDF5 load a plugin library; here gzip stands in for one."""
-    import tritex.safe_hdf5
+    import tritex.runtime.safe_hdf5
 
     src = rewritten(tmp_path / "gzip.h5", lambda f, data: f.create_dataset("features", data=data.pop("features"), compression="gzip"))
     assert read_features(src).features.shape == (42, 4)
-    monkeypatch.setattr(tritex.safe_hdf5, "BUILTIN_FILTERS", {2, 3})
+    monkeypatch.setattr(tritex.runtime.safe_hdf5, "BUILTIN_FILTERS", {2, 3})
     with pytest.raises(MeshError, match=r"gzip\.h5: dataset '/features' uses HDF5 filter 1, which would load a plugin"):
         read_features(src)

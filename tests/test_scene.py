@@ -10,9 +10,9 @@ import pytest
 import trimesh
 
 from conftest import DEMO, REPO
-from tritex import scene as sc
-from tritex.errors import MeshError
-from tritex.mesh_io import load_mesh, save_glb
+from tritex.scene import stylize as sc
+from tritex.runtime.errors import MeshError
+from tritex.geometry.mesh_io import load_mesh, save_glb
 
 FARM = DEMO / "scenes" / "farm.glb"
 RULES = [("cow*", "quadrupeds", "spot"), ("fish_*", "fish", "blub")]

@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tritex import settings
-from tritex.config import PRESETS, SCHEMA_PATH, resolve, validate
-from tritex.settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, PAPER, SECTIONS, Settings, as_dict, replace_nested
+from tritex.config import settings
+from tritex.config.loading import PRESETS, SCHEMA_PATH, resolve, validate
+from tritex.config.settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, PAPER, SECTIONS, Settings, as_dict, replace_nested
 
 SCHEMA = yaml.safe_load(Path(SCHEMA_PATH).read_text())
 PY_TO_SCHEMA = {int: "integer", float: "number", bool: "boolean", str: "string", tuple: "array", list: "array", dict: "object"}
@@ -56,7 +56,7 @@ def test_schema_and_tree_agree_on_keys_and_types(section):
 
 
 def test_the_schema_carries_no_defaults_of_its_own():
-    """Defaults live in tritex/settings.py only; if the schema ever carries some, they must be the tree's."""
+    """Defaults live in tritex/config/settings.py only; if the schema ever carries some, they must be the tree's."""
     for section in SECTIONS:
         for key, prop in SCHEMA["properties"][section]["properties"].items():
             if "default" in prop:
@@ -97,13 +97,13 @@ def test_resolve_lays_the_users_sections_over_the_preset():
 
 def test_runtime_classes_take_their_defaults_from_the_tree():
     from tritex.features import FeatureConfig
-    from tritex.mesh import AugmentConfig
-    from tritex.model import ModelConfig, cpu_model_config, paper_model_config
-    from tritex.safe_load import Limits
-    from tritex.train import TrainConfig
-    from tritex.bake import bake_texture
-    from tritex.transfer import BakeSettings
-    from tritex.triplane import DEFAULT_PE_FREQUENCIES
+    from tritex.geometry.stages import AugmentConfig
+    from tritex.model.network import ModelConfig, cpu_model_config, paper_model_config
+    from tritex.geometry.safe_load import Limits
+    from tritex.model.train import TrainConfig
+    from tritex.transfer.bake import bake_texture
+    from tritex.transfer.apply import BakeSettings
+    from tritex.model.triplane import DEFAULT_PE_FREQUENCIES
 
     train = TrainConfig()
     assert {k: getattr(train, k) for k in as_dict(CPU.train)} == dataclasses.asdict(CPU.train)
@@ -201,7 +201,7 @@ def test_cli_options_named_after_a_setting_are_in_the_table():
 
 @pytest.mark.parametrize("hint", ["INCEPTION_HINT", "CLIP_HINT"])
 def test_weight_hints_name_a_key_the_schema_accepts(hint):
-    from tritex.metrics import models
+    from tritex.eval.metrics import models
 
     text = getattr(models, hint)
     section, key = re.search(r"set (\w+): \{(\w+): ", text).groups()

@@ -29,7 +29,7 @@ import trimesh
 import yaml
 
 from conftest import REPO, run_snakemake, tool_env
-from tritex.snakemake_runner import snakemake_command
+from tritex.runtime.snakemake_runner import snakemake_command
 from test_cluster import SLURM_PROFILE, TRANSFER, assert_same_weights, checkpoint, tiny_project
 
 pytestmark = pytest.mark.slow

@@ -13,11 +13,11 @@ import torch
 from conftest import shared_mesh, tool_env
 from tritex.features import FeatureConfig, extract_features, feature_attrs
 from tritex.features.store import read_features, write_features
-from tritex.mesh import AugmentConfig, augment_file, normalize_file, simplify_file
-from tritex.checkpoint import load_checkpoint
-from tritex.train import TrainConfig, picture_paths, train
+from tritex.geometry.stages import AugmentConfig, augment_file, normalize_file, simplify_file
+from tritex.model.checkpoint import load_checkpoint
+from tritex.model.train import TrainConfig, picture_paths, train
 from tritex.features import settings_json as feature_settings_json
-from tritex.transfer import LoadedModel, load_model, nn_field
+from tritex.transfer.apply import LoadedModel, load_model, nn_field
 
 MODEL_SECTION = {"channels": 16, "out_channels": 12, "unet_channels": [16, 32], "groups": 4, "mlp_hidden": 32}
 
@@ -33,7 +33,7 @@ def prepare(tmp, rel="fish/quaternius_fish3.glb", variants=1):
         augment_file(tmp / "s.glb", tmp / f"a{k}.glb", tmp / f"a{k}.json", k, AugmentConfig())
         meshes.append((tmp / f"a{k}.glb", tmp / f"f{k + 1}.h5"))
         transforms.append(tmp / f"a{k}.json")
-    from tritex.mesh_io import load_mesh
+    from tritex.geometry.mesh_io import load_mesh
 
     for glb, h5 in meshes:
         m = load_mesh(glb)
@@ -140,9 +140,9 @@ def test_ablation_switches_change_the_loss(prepared):
 
 def self_transfer_psnr(model_path, mesh_path, features_path, source=None) -> float:
     """PSNR of a model's field on its own source, at the hit pixels of views it was not trained on."""
-    from tritex.mesh_io import load_mesh
-    from tritex.train import build_view_bank
-    from tritex.transfer import network_field
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.model.train import build_view_bank
+    from tritex.transfer.apply import network_field
 
     bank = build_view_bank(load_mesh(mesh_path), 8, 64, seed=99)
     field = network_field(load_model(model_path, "cpu"), read_features(features_path), source=source)
@@ -154,7 +154,7 @@ def self_transfer_psnr(model_path, mesh_path, features_path, source=None) -> flo
 def test_source_point_head_copies_the_source(prepared):
     """Trained on the source and a preprocessing variant (scaled and rotated: the head must undo it to
     find the source point), the head reproduces the source on self-transfer with the source's texels."""
-    from tritex.transfer import SourceAsset, source_point_colours
+    from tritex.transfer.apply import SourceAsset, source_point_colours
 
     tmp, paths, transforms = prepared
     # 1000 steps, on the flat part of the curve. The score depends on the CPU's kernels: in fp32 it was
@@ -180,7 +180,7 @@ def test_source_point_head_copies_the_source(prepared):
 def test_train_command_applies_the_thread_settings(prepared):
     """`tritex train --threads 1` runs torch with one intra-op and one inter-op thread and OpenMP's
     short spin, as read back inside the training process (the checkpoint records them)."""
-    from tritex.threads import SHORT_SPIN, THREAD_VARS, WAIT_VARS
+    from tritex.runtime.threads import SHORT_SPIN, THREAD_VARS, WAIT_VARS
 
     tmp, paths, transforms = prepared
     settings = {"train": {"steps": 2, "views_per_step": 2, "view_size": 32, "view_bank": 4, "checkpoint_every": 2},
@@ -201,7 +201,7 @@ def test_train_command_applies_the_thread_settings(prepared):
 
 def test_thread_tuner_keeps_the_faster_count(monkeypatch):
     """Probes N and 1 threads every `every` steps and keeps the faster; records each change."""
-    from tritex.threads import ThreadTuner
+    from tritex.runtime.threads import ThreadTuner
 
     count = {"n": 2}
     monkeypatch.setattr(torch, "set_num_threads", lambda n: count.update(n=n))
@@ -223,7 +223,7 @@ def test_thread_tuner_keeps_the_faster_count(monkeypatch):
 
 def test_thread_tuner_keeps_n_threads_unless_one_is_clearly_faster(monkeypatch):
     """Noisy steps on idle cores: one thread only a little faster in a probe is not chosen."""
-    from tritex.threads import ThreadTuner
+    from tritex.runtime.threads import ThreadTuner
 
     count = {"n": 2}
     monkeypatch.setattr(torch, "set_num_threads", lambda n: count.update(n=n))

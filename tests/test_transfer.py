@@ -11,13 +11,13 @@ from scipy.spatial import cKDTree
 
 from conftest import shared_mesh
 from test_train import MODEL_SECTION, prepare, small_config
-from tritex.bake import validate_gltf, ValidatorMissing
-from tritex.evaluate import evaluate_pair
-from tritex.errors import MeshError
-from tritex.mesh_io import load_mesh
-from tritex.mesh import normalize_file, simplify_file
-from tritex.train import train
-from tritex.transfer import BakeSettings, load_model, transfer_one, transfer_raw
+from tritex.transfer.bake import validate_gltf, ValidatorMissing
+from tritex.eval.evaluate import evaluate_pair
+from tritex.runtime.errors import MeshError
+from tritex.geometry.mesh_io import load_mesh
+from tritex.geometry.stages import normalize_file, simplify_file
+from tritex.model.train import train
+from tritex.transfer.apply import BakeSettings, load_model, transfer_one, transfer_raw
 
 SELF_PSNR_DB = 20.0  # 300 steps at R = 32 without augmentation, measured about 24-27 dB
 
@@ -100,7 +100,7 @@ def test_raw_target_runs_the_whole_chain(model, tmp_path):
 
 
 def test_source_palette_is_exact_for_flat_colours_and_absent_for_textures():
-    from tritex.transfer import source_palette
+    from tritex.transfer.apply import source_palette
 
     rng = np.random.default_rng(0)
     flat = np.array([[1.0, 0.5, 0.0], [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]])[rng.integers(3, size=5000)]
@@ -112,7 +112,7 @@ def test_source_palette_is_exact_for_flat_colours_and_absent_for_textures():
 
 def test_palette_transfer_uses_only_source_colours(model):
     from tritex.features.store import read_features
-    from tritex.transfer import colour_field, source_palette
+    from tritex.transfer.apply import colour_field, source_palette
 
     tmp, m = model
     features = read_features(tmp / "f0.h5")
@@ -134,8 +134,8 @@ def test_palette_transfer_uses_only_source_colours(model):
 def test_cli_transfer_snaps_by_the_models_preset(model, tmp_path):
     """By hand, `tritex transfer` gives what the workflow gives: the cpu preset snaps a flat-coloured source."""
     from tritex.cli import main
-    from tritex.render import linear_to_srgb
-    from tritex.transfer import source_palette
+    from tritex.render.images import linear_to_srgb
+    from tritex.transfer.apply import source_palette
 
     tmp, m = model
     palette = source_palette(m.checkpoint["nn"]["colors"])

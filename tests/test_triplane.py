@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from tritex import triplane as tp
-from tritex.errors import MeshError
-from tritex.mesh_io import load_mesh
+from tritex.model import triplane as tp
+from tritex.runtime.errors import MeshError
+from tritex.geometry.mesh_io import load_mesh
 
 SPOT = Path(__file__).resolve().parents[1] / "resources" / "meshes" / "quadrupeds" / "spot_cow.glb"
 

@@ -12,8 +12,8 @@ import yaml
 from conftest import DEMO
 from test_hostile import TET_F, TET_V, glb_bytes, split_glb
 from tritex.cli import main
-from tritex.errors import CheckpointError, MeshError
-from tritex.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, read_checkpoint
+from tritex.runtime.errors import CheckpointError, MeshError
+from tritex.model.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, read_checkpoint
 
 
 def run_cli(capsys, *argv):
@@ -96,8 +96,8 @@ def test_foreign_checkpoint_says_how_to_regenerate(tmp_path):
 
 def tiny_network():
     """A TriTexNet of 2 feature channels and 4 everywhere else."""
-    from tritex.model import ModelConfig, TriTexNet
-    from tritex.triplane import pe_channels
+    from tritex.model.network import ModelConfig, TriTexNet
+    from tritex.model.triplane import pe_channels
 
     return TriTexNet(ModelConfig(in_channels=4 + pe_channels(4), channels=4, out_channels=4, unet_channels=(4, 4), groups=2,
                                  mlp_hidden=4))
@@ -187,9 +187,9 @@ def test_the_checkpoint_schema_knows_every_model_key_and_the_configs_largest_tri
     config may not train a triplane that transfer then refuses."""
     import dataclasses
 
-    from tritex.checkpoint import CHECKPOINT_SCHEMA, MAX_RESOLUTION
-    from tritex.config import SCHEMA_PATH
-    from tritex.model import ModelConfig
+    from tritex.model.checkpoint import CHECKPOINT_SCHEMA, MAX_RESOLUTION
+    from tritex.config.loading import SCHEMA_PATH
+    from tritex.model.network import ModelConfig
 
     keys = set(CHECKPOINT_SCHEMA["properties"]["model_config"]["properties"])
     assert keys == {f.name for f in dataclasses.fields(ModelConfig)}
@@ -201,7 +201,7 @@ def test_a_tiny_checkpoint_loads():
     """The control for the hostile ones below: the same generator, unchanged, gives a model."""
     import tempfile
 
-    from tritex.transfer import load_model
+    from tritex.transfer.apply import load_model
 
     with tempfile.TemporaryDirectory() as tmp:
         model = load_model(tiny_checkpoint(Path(tmp) / "tiny.pt"), "cpu")
@@ -250,7 +250,7 @@ NAME_KEYS = ["categories", "sources", "targets", "assets", "scenes", "ground_tru
 def test_every_name_key_uses_the_one_schema_pattern():
     import yaml
 
-    from tritex.config import NAME, SCHEMA_PATH
+    from tritex.config.loading import NAME, SCHEMA_PATH
 
     schema = yaml.safe_load(SCHEMA_PATH.read_text())
     assert schema["$defs"]["name"]["pattern"] == f"^{NAME}$"
@@ -264,8 +264,8 @@ def test_every_name_key_uses_the_one_schema_pattern():
 @pytest.mark.parametrize("key", NAME_KEYS)
 @pytest.mark.parametrize("name", HOSTILE_NAMES)
 def test_hostile_names_are_refused_in_every_name_key(key, name):
-    from tritex.config import validate
-    from tritex.errors import ConfigError
+    from tritex.config.loading import validate
+    from tritex.runtime.errors import ConfigError
 
     validate(config_with_name(key, "fine_name.v2-1"))  # control: the same place takes a plain name
     with pytest.raises(ConfigError, match=r"name .* is not allowed \(names are letters"):
@@ -288,7 +288,7 @@ def test_no_accepted_name_leads_outside_its_folder():
     import jsonschema
     import yaml
 
-    from tritex.config import NAME, SCHEMA_PATH
+    from tritex.config.loading import NAME, SCHEMA_PATH
 
     validator = jsonschema.Draft202012Validator(yaml.safe_load(SCHEMA_PATH.read_text()))  # what validate() runs
     rng = random.Random(12)
@@ -324,8 +324,8 @@ SCENE_NODE_NAMES = ["../../escape", "a/b/../../c", "..", "/etc/passwd", "-", "co
 def test_part_ids_from_scene_node_names_match_the_name_pattern(tmp_path):
     import re
 
-    from tritex.config import NAME
-    from tritex.scene import plan_scene
+    from tritex.config.loading import NAME
+    from tritex.scene.stylize import plan_scene
 
     scene = write_scene_with_node_names(tmp_path / "scene.glb", SCENE_NODE_NAMES)
     plan = plan_scene(scene, [("*", "c", "s")])
@@ -402,8 +402,8 @@ def no_parsing(monkeypatch):
 
 
 def test_many_images_of_one_big_png_are_refused_from_headers(tmp_path, no_parsing):
-    from tritex.mesh_io import load_mesh
-    from tritex.settings import Limits
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.config.settings import Limits
 
     (tmp_path / "big.png").write_bytes(tiny_png(4096))
     src = hostile_glb(tmp_path / "eight.glb", images=8, image_uri="big.png")
@@ -415,8 +415,8 @@ def test_many_images_of_one_big_png_are_refused_from_headers(tmp_path, no_parsin
 
 
 def test_pixel_cap_counts_what_is_kept_and_passes_within_it(tmp_path):
-    from tritex.mesh_io import load_mesh
-    from tritex.settings import Limits
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.config.settings import Limits
 
     (tmp_path / "small.png").write_bytes(tiny_png(64))
     src = hostile_glb(tmp_path / "two.glb", images=2, image_uri="small.png")
@@ -427,8 +427,8 @@ def test_pixel_cap_counts_what_is_kept_and_passes_within_it(tmp_path):
 
 
 def test_image_count_cap(tmp_path, no_parsing):
-    from tritex.mesh_io import load_mesh
-    from tritex.settings import Limits
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.config.settings import Limits
 
     (tmp_path / "small.png").write_bytes(tiny_png(4))
     src = hostile_glb(tmp_path / "many.glb", images=12, image_uri="small.png")
@@ -437,8 +437,8 @@ def test_image_count_cap(tmp_path, no_parsing):
 
 
 def test_instanced_faces_are_counted_from_the_header(tmp_path, no_parsing):
-    from tritex.mesh_io import load_mesh
-    from tritex.settings import Limits
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.config.settings import Limits
 
     src = hostile_glb(tmp_path / "herd.glb", instances=600)  # 2 faces each: 1,200 after expansion
     with pytest.raises(MeshError, match=r"has 1,200 faces once its instances are expanded, over the cap of 1,000 \(limits.max_faces\)"):
@@ -448,8 +448,8 @@ def test_instanced_faces_are_counted_from_the_header(tmp_path, no_parsing):
 
 
 def test_instanced_faces_within_the_cap_load_every_instance(tmp_path):
-    from tritex.mesh_io import load_mesh
-    from tritex.settings import Limits
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.config.settings import Limits
 
     mesh = load_mesh(hostile_glb(tmp_path / "herd.glb", instances=40), Limits(max_faces=80))
     assert len(mesh.faces) == 80
@@ -510,7 +510,7 @@ def test_a_huge_coordinate_is_named_not_called_degenerate(tmp_path, capsys):
 
 
 def test_a_huge_unreferenced_vertex_does_not_spoil_the_mesh(tmp_path):
-    from tritex.mesh import normalize
+    from tritex.geometry.stages import normalize
 
     src = ply_with(TET_V + [[3.4e38, 0, 0]], TET_F, tmp_path / "stray.ply")
     result = normalize(src)
@@ -518,8 +518,8 @@ def test_a_huge_unreferenced_vertex_does_not_spoil_the_mesh(tmp_path):
 
 
 def test_a_material_naming_a_missing_texture_warns(tmp_path):
-    from tritex.errors import MeshWarning
-    from tritex.mesh_io import load_mesh
+    from tritex.runtime.errors import MeshWarning
+    from tritex.geometry.mesh_io import load_mesh
 
     (tmp_path / "small.png").write_bytes(tiny_png(4))
     src = edit_glb(hostile_glb(tmp_path / "dangling.glb", images=1, image_uri="small.png"),

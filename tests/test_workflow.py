@@ -13,8 +13,8 @@ import trimesh
 import yaml
 
 from conftest import DEMO, REPO, run_snakemake, tool_env
-from tritex.mesh_io import load_mesh
-from tritex.provenance import read_record
+from tritex.geometry.mesh_io import load_mesh
+from tritex.geometry.provenance import read_record
 
 TINY = {
     "simplify": {"faces": 400},

@@ -1,3 +1,3 @@
-from .cli import main
+from tritex.cli import main
 
 raise SystemExit(main())

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import __version__
-from .settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, PRESETS
+from tritex import __version__
+from tritex.config.settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, PRESETS
 
 LIM, AUG, FEAT, TRI, BAKE, EVAL = CPU.limits, CPU.augment, CPU.features, CPU.triplane, CPU.bake, CPU.evaluation
 
@@ -25,7 +25,7 @@ def command(name: str, help: str):
 
 def _set_threads(threads: int | None) -> None:
     """The job's threads for BLAS/OpenMP and torch, and OpenMP's passive wait, before torch is imported."""
-    from .threads import configure
+    from tritex.runtime.threads import configure
 
     configure(threads)
 
@@ -52,9 +52,9 @@ def _normalize(p):
                         f"(limits.on_exceed, default {LIM.on_exceed})")
 
     def run(a):
-        from .errors import display_path
-        from .settings import Limits
-        from .mesh import normalize_file
+        from tritex.runtime.errors import display_path
+        from tritex.config.settings import Limits
+        from tritex.geometry.stages import normalize_file
 
         limits = Limits(a.max_faces, a.max_texture_size, a.max_file_mb, a.on_exceed, a.max_texture_pixels, a.max_images,
                         a.max_instanced_faces)
@@ -71,7 +71,7 @@ def _simplify(p):
     p.add_argument("--faces", type=int, required=True, help="face budget")
 
     def run(a):
-        from .mesh import simplify_file
+        from tritex.geometry.stages import simplify_file
 
         m = simplify_file(a.mesh, a.out, a.faces)
         print(f"simplified {a.mesh}: {len(m.faces)} faces (budget {a.faces}) -> {a.out}")
@@ -94,7 +94,7 @@ def _augment(p):
                    help="draw a separate scale per axis (augment.anisotropic)")
 
     def run(a):
-        from .mesh import AugmentConfig, augment_file
+        from tritex.geometry.stages import AugmentConfig, augment_file
 
         cfg = AugmentConfig(scale_range=tuple(a.scale), rotation_deg=a.rotation, anisotropic=a.anisotropic, seed=a.seed)
         augment_file(a.mesh, a.out, a.transform, a.index, cfg)
@@ -107,7 +107,7 @@ def _settings(text: str) -> dict:
     """`--settings` as config sections: a JSON object, else a one-line error naming the option."""
     import json
 
-    from .errors import ConfigError
+    from tritex.runtime.errors import ConfigError
 
     try:
         value = json.loads(text)
@@ -141,9 +141,9 @@ def _features(p):
     p.add_argument("--device", default="auto")
 
     def run(a):
-        from .features import FeatureConfig, extract_to_file
-        from .mesh_io import load_mesh
-        from .device import pick_device
+        from tritex.features import FeatureConfig, extract_to_file
+        from tritex.geometry.mesh_io import load_mesh
+        from tritex.runtime.device import pick_device
 
         cfg = FeatureConfig(backends=a.backend or list(FEAT.backend), weights=_key_values(a.weights), views=a.views,
                             view_size=a.view_size, seed=a.seed, device=str(pick_device(a.device)))
@@ -161,7 +161,7 @@ def _feature_picture(p):
     p.add_argument("--size", type=int, default=256)
 
     def run(a):
-        from .report import feature_picture
+        from tritex.report.gallery import feature_picture
 
         feature_picture(a.features, a.out, a.size)
         print(f"feature picture of {a.features} -> {a.out}")
@@ -178,7 +178,7 @@ def _triplane(p):
     p.add_argument("--pe-frequencies", type=int, default=TRI.pe_frequencies, help=f"(triplane.pe_frequencies, default {TRI.pe_frequencies})")
 
     def run(a):
-        from .triplane import project_feature_file
+        from tritex.model.triplane import project_feature_file
 
         planes = project_feature_file(a.features, a.out, a.resolution, a.dims, a.pe_frequencies)
         print(f"triplane of {a.features}: {tuple(planes.shape)} -> {a.out}")
@@ -203,9 +203,9 @@ def _train(p):
     p.add_argument("--no-augment", action="store_true", help="ablation: no train-time augmentation")
 
     def run(a):
-        from .config import deep_merge, resolve
-        from .threads import apply_torch
-        from .train import TrainConfig, train
+        from tritex.config.loading import deep_merge, resolve
+        from tritex.runtime.threads import apply_torch
+        from tritex.model.train import TrainConfig, train
 
 
         overrides = {}
@@ -263,7 +263,7 @@ def _transfer(p):
     p.add_argument("--device", default="auto")
 
     def run(a):
-        from .transfer import BakeSettings, SourceAsset, load_model, preset_palette, transfer_one, transfer_raw
+        from tritex.transfer.apply import BakeSettings, SourceAsset, load_model, preset_palette, transfer_one, transfer_raw
 
         is_checkpoint = a.model.endswith(".pt")
         model = load_model(a.model, a.device) if is_checkpoint else None
@@ -299,9 +299,9 @@ def _correspond(p):
     p.add_argument("out", help="output map HDF5 (results/maps/{category}/{source}/{target}.h5)")
 
     def run(a):
-        from .correspond import write_map
-        from .features.store import read_features
-        from .transfer import correspondence
+        from tritex.transfer.correspond import write_map
+        from tritex.features.store import read_features
+        from tritex.transfer.apply import correspondence
 
         dense = correspondence(read_features(a.source_features), read_features(a.target_features),
                                a.source_features, a.target_features)
@@ -323,7 +323,7 @@ def _map_picture(p):
     p.add_argument("--size", type=int, default=256)
 
     def run(a):
-        from .report import map_picture
+        from tritex.report.gallery import map_picture
 
         map_picture(a.source, a.target, a.source_features, a.target_features, a.map, a.out, a.size)
         print(f"map picture of {a.map} -> {a.out}")
@@ -343,7 +343,7 @@ def _run(p):
     p.add_argument("--settings", default="{}", help='JSON of config sections to override, e.g. \'{"train": {"steps": 500}}\'')
 
     def run(a):
-        from .oneshot import run as run_oneshot
+        from tritex.runtime.oneshot import run as run_oneshot
 
         for path in run_oneshot(a.source, a.target, a.out, a.method, a.preset, a.cores, overrides=_settings(a.settings)):
             print(path)
@@ -359,7 +359,7 @@ def _sheet(p):
     p.add_argument("--views", type=int, default=4)
 
     def run(a):
-        from .report import asset_sheet
+        from tritex.report.gallery import asset_sheet
 
         asset_sheet(a.mesh, a.out, a.size, a.views)
         print(f"sheet of {a.mesh} -> {a.out}")
@@ -380,8 +380,8 @@ def _gallery(p):
         import csv
         import json
 
-        from .report import build_gallery
-        from .viewer import standalone_page
+        from tritex.report.gallery import build_gallery
+        from tritex.report.viewer import standalone_page
 
         def read_csv(path):
             with open(path, newline="") as fh:
@@ -408,7 +408,7 @@ def _scene_plan(p):
     def run(a):
         import json
 
-        from .scene import plan_scene, write_manifest
+        from tritex.scene.stylize import plan_scene, write_manifest
 
         import warnings
 
@@ -432,7 +432,7 @@ def _scene_extract(p):
     p.add_argument("out")
 
     def run(a):
-        from .scene import extract_part, load_manifest
+        from tritex.scene.stylize import extract_part, load_manifest
 
         parts = {p["part"]: p for p in load_manifest(a.plan)["parts"]}
         if a.part not in parts:
@@ -453,7 +453,7 @@ def _scene_assemble(p):
     def run(a):
         from pathlib import Path
 
-        from .scene import assemble_scene, load_manifest
+        from tritex.scene.stylize import assemble_scene, load_manifest
 
         plan = load_manifest(a.plan)
         by_id = {Path(p).parent.name: p for p in a.parts}
@@ -473,7 +473,7 @@ def _scene_picture(p):
     p.add_argument("--size", type=int, default=384)
 
     def run(a):
-        from .report import scene_views
+        from tritex.report.gallery import scene_views
 
         scene_views(a.scene, a.out, a.size)
         print(f"scene picture of {a.scene} -> {a.out}")
@@ -496,10 +496,10 @@ def _evaluate_pair(p):
     p.add_argument("--device", default="auto")
 
     def run(a):
-        from .evaluate import evaluate_pair
-        from .atomic import write_json_atomic
-        from .device import pick_device
-        from .provenance import check_transfer
+        from tritex.eval.evaluate import evaluate_pair
+        from tritex.runtime.atomic import write_json_atomic
+        from tritex.runtime.device import pick_device
+        from tritex.geometry.provenance import check_transfer
 
         category, source, target, expected = a.label
         method = check_transfer(a.result, expected, source)["method"]
@@ -520,8 +520,8 @@ def _evaluate(p):
     def run(a):
         import json
 
-        from .evaluate import METRIC_COLUMNS, markdown_table, write_table
-        from .atomic import write_bytes_atomic
+        from tritex.eval.evaluate import METRIC_COLUMNS, markdown_table, write_table
+        from tritex.runtime.atomic import write_bytes_atomic
 
         rows = [json.loads(open(path).read()) for path in a.pairs]
         table = write_table(rows, a.metrics, a.summary)
@@ -540,7 +540,7 @@ def _fetch_objaverse(p):
     p.add_argument("--cache", default="resources/objaverse", help="cache folder (default: resources/objaverse)")
 
     def run(a):
-        from .objaverse import fetch_command
+        from tritex.config.objaverse import fetch_command
 
         fetch_command(a.uids, a.cache)
 
@@ -553,8 +553,8 @@ def _make_benchmark(p):
     p.add_argument("out_dir", help="output folder: <name>__<deformation>.glb (ground truth), ..._bare.glb (input), manifest.json")
 
     def run(a):
-        from .config import load_yaml
-        from .deform import make_benchmark
+        from tritex.config.loading import load_yaml
+        from tritex.eval.deform import make_benchmark
 
         rows = make_benchmark(load_yaml(a.config), a.out_dir)
         print(f"{len(rows)} ground-truth targets -> {a.out_dir}")
@@ -582,7 +582,7 @@ def main(argv=None) -> int:
 
     import warnings
 
-    from .errors import CheckpointError, ConfigError, MeshError, WriteError, one_line
+    from tritex.runtime.errors import CheckpointError, ConfigError, MeshError, WriteError, one_line
 
     try:
         with warnings.catch_warnings():

@@ -24,28 +24,28 @@ import json
 
 import numpy as np
 
-from tritex.meshdata import Mesh
-from tritex.settings import uses_views
+from tritex.geometry.mesh import Mesh
+from tritex.config.settings import uses_views
 
-from .feature_config import FeatureConfig, effective_settings
-from .weights import DIFF3F_SUBFOLDERS, WEIGHT_SOURCES, MissingWeightsError, weights_dir
+from tritex.features.feature_config import FeatureConfig, effective_settings
+from tritex.features.weights import DIFF3F_SUBFOLDERS, WEIGHT_SOURCES, MissingWeightsError, weights_dir
 
 
 def _geometric(mesh: Mesh, cfg: FeatureConfig, spectral=None) -> np.ndarray:
-    from .geometric import geometric_features
+    from tritex.features.geometric import geometric_features
 
     return geometric_features(mesh, cfg, spectral)
 
 
 def _multiview(mesh: Mesh, cfg: FeatureConfig) -> np.ndarray:
-    from .multiview import multiview_features
+    from tritex.features.multiview import multiview_features
 
     return multiview_features(mesh, cfg)
 
 
 def _dino(mesh: Mesh, cfg: FeatureConfig) -> np.ndarray:
     weights_dir(cfg, "dino", "dino")  # fail before importing torch
-    from .dino import dino_features
+    from tritex.features.dino import dino_features
 
     return dino_features(mesh, cfg)
 
@@ -53,7 +53,7 @@ def _dino(mesh: Mesh, cfg: FeatureConfig) -> np.ndarray:
 def _diff3f(mesh: Mesh, cfg: FeatureConfig) -> np.ndarray:
     for key in DIFF3F_SUBFOLDERS:
         weights_dir(cfg, key, "diff3f")  # fail before importing torch
-    from .diff3f import diff3f_features
+    from tritex.features.diff3f import diff3f_features
 
     return diff3f_features(mesh, cfg)
 
@@ -96,7 +96,7 @@ def channel_names(cfg: FeatureConfig, width: int, backends: list[str] | None = N
     The geometric block has a known width; one other backend takes the remaining columns. With
     several backends of unknown width the columns are named `feature<i>`.
     """
-    from .geometric import channel_names as geometric_names
+    from tritex.features.geometric import channel_names as geometric_names
 
     names = list(cfg.backends if backends is None else backends)
     geometric = geometric_names(cfg)
@@ -125,7 +125,7 @@ def spectrum_or_warning(mesh: Mesh, cfg: FeatureConfig, label: str):
     and the correspondence falls back to the nearest neighbour in feature space."""
     import sys
 
-    from .spectral import compute_spectral
+    from tritex.features.spectral import compute_spectral
 
     try:
         spectral = compute_spectral(mesh.vertices, mesh.faces, cfg.spectral_pairs, cfg.spectral_min_vertices, cfg.seed)
@@ -141,7 +141,7 @@ def spectrum_or_warning(mesh: Mesh, cfg: FeatureConfig, label: str):
 
 def extract_to_file(mesh: Mesh, cfg: FeatureConfig, out, label: str = "<mesh>") -> np.ndarray:
     """Features and spectrum of `mesh` written to one HDF5 file (the features stage)."""
-    from .store import write_features
+    from tritex.features.store import write_features
 
     spectral = spectrum_or_warning(mesh, cfg, label)
     feats = extract_features(mesh, cfg, spectral=spectral)

@@ -24,10 +24,10 @@ import numpy as np
 import torch
 from PIL import Image
 
-from .weights import weights_dir
-from .aggregate import disparity_image, normal_image, render_views, unproject_to_vertices
-from ..progress import stage_bar
-from .dino import load_dino, patch_features, torch_dtype
+from tritex.features.weights import weights_dir
+from tritex.features.fusion import disparity_image, normal_image, render_views, unproject_to_vertices
+from tritex.runtime.progress import stage_bar
+from tritex.features.dino import load_dino, patch_features, torch_dtype
 
 
 def load_pipeline(cfg):

@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .weights import weights_dir
-from .aggregate import disparity_image, render_views, shaded_image, unproject_to_vertices
-from ..progress import stage_bar
+from tritex.features.weights import weights_dir
+from tritex.features.fusion import disparity_image, render_views, shaded_image, unproject_to_vertices
+from tritex.runtime.progress import stage_bar
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-from ..settings import CPU, DEFAULT_SEED, uses_views, weight_keys
+from tritex.config.settings import CPU, DEFAULT_SEED, uses_views, weight_keys
 
 
 @dataclass
@@ -49,7 +49,7 @@ class FeatureConfig:
     negative_prompt: str = "lowres, low quality, monochrome, watermark"
 
 
-# Read only by the backends that render views (`tritex.settings.FEATURE_BACKENDS`).
+# Read only by the backends that render views (`tritex.config.settings.FEATURE_BACKENDS`).
 VIEW_FIELDS = ("views", "view_size", "fov_deg", "view_margin", "filter_sigmas", "batch_size", "diff3f_size",
                "diff3f_steps", "diff3f_guidance", "diff3f_up_block", "diff3f_feature_steps", "diff3f_feature_step",
                "diff3f_dino_size", "diff3f_controlnet_scale", "prompt", "prompt_suffix", "negative_prompt")

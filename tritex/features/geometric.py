@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ..progress import stage_bar
+from tritex.runtime.progress import stage_bar
 
 DENSE_EIGEN_LIMIT = 500  # below this many vertices solve the eigenproblem densely
 

@@ -17,9 +17,9 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from .aggregate import camera_normals, disparity_image, render_views, shaded_image, unproject_to_vertices
-from .geometric import standardize, vertex_areas
-from ..progress import stage_bar
+from tritex.features.fusion import camera_normals, disparity_image, render_views, shaded_image, unproject_to_vertices
+from tritex.features.geometric import standardize, vertex_areas
+from tritex.runtime.progress import stage_bar
 
 
 def _derivatives(image: np.ndarray, s: float):

@@ -2,7 +2,7 @@
 
 The features stage computes it for every mesh (`compute_spectral`) and writes it into the
 feature file's `spectral` group; the geometric backend takes its heat and wave kernel
-eigenpairs from it, and the correspondence stage (`tritex.correspond`) reads it back, so no
+eigenpairs from it, and the correspondence stage (`tritex.transfer.correspond`) reads it back, so no
 stage solves the eigenproblem twice.
 
 The spectral mesh is the feature mesh welded at UV seams, restricted to its largest shell by
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .geometric import eigenpairs, laplacian, vertex_areas, weld
+from tritex.features.geometric import eigenpairs, laplacian, vertex_areas, weld
 
 SPECTRAL_GROUP = "spectral"
 MAX_REFINEMENTS = 3
@@ -180,11 +180,11 @@ def read_spectral(h5file, n_vertices: int, n_faces: int, path="<feature file>") 
     """The `spectral` group of an open feature file, checked for consistency; None when absent.
 
     Each dataset is read only once its shape fits the spectral vertex count, the eigenvalue count
-    or the feature mesh's `n_faces` (`tritex.safe_hdf5.read_array`, MeshError naming `path`).
+    or the feature mesh's `n_faces` (`tritex.runtime.safe_hdf5.read_array`, MeshError naming `path`).
     Raises ValueError (the caller names the file) on indices that point outside the feature mesh
     and other values that do not fit together.
     """
-    from tritex.safe_hdf5 import read_array
+    from tritex.runtime.safe_hdf5 import read_array
 
     if SPECTRAL_GROUP not in h5file:
         return None

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tritex.atomic import atomic_path
-from tritex.errors import MeshError
-from tritex.safe_hdf5 import open_hdf5, read_array, read_attrs
+from tritex.runtime.atomic import atomic_path
+from tritex.runtime.errors import MeshError
+from tritex.runtime.safe_hdf5 import open_hdf5, read_array, read_attrs
 
-from .spectral import Spectral, read_spectral, write_spectral
+from tritex.features.spectral import Spectral, read_spectral, write_spectral
 
 REQUIRED_ATTRS = ("backend", "views", "config_hash")
 FLOAT16_MAX = float(np.finfo(np.float16).max)
@@ -101,7 +101,7 @@ def write_features(path, features, vertices, faces, attrs: dict, spectral: Spect
 def read_features(path) -> FeatureFile:
     """Read a feature file; MeshError names the file on anything missing, malformed, unsafe or unreadable.
 
-    Through `tritex.safe_hdf5`: nothing outside the file is read, and each dataset only once its
+    Through `tritex.runtime.safe_hdf5`: nothing outside the file is read, and each dataset only once its
     shape fits the mesh's counts (the vertices and faces datasets; the features and the spectral
     group must match them). Non-finite values and faces pointing at no vertex are refused, so no
     later stage computes a map or a GLB from them.

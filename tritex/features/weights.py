@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .feature_config import FeatureConfig
+from tritex.features.feature_config import FeatureConfig
 
 
 class MissingWeightsError(FileNotFoundError):

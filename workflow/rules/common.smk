@@ -7,10 +7,10 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir)))
-from tritex.codeversion import code_versions
-from tritex.errors import ConfigError
-from tritex.config import NAME, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
-from tritex.settings import uses_views, weight_keys
+from tritex.runtime.codeversion import code_versions
+from tritex.runtime.errors import ConfigError
+from tritex.config.loading import NAME, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
+from tritex.config.settings import uses_views, weight_keys
 
 try:
     for _path in workflow.configfiles:
@@ -27,7 +27,7 @@ try:
 except ConfigError as exc:
     raise WorkflowError(str(exc)) from None
 
-# Each rule's `version` param: a hash of the code its `tritex` subcommand runs (tritex/codeversion.py),
+# Each rule's `version` param: a hash of the code its `tritex` subcommand runs (tritex/runtime/codeversion.py),
 # so a code change reruns exactly the jobs whose outputs it can alter (Snakemake's params trigger).
 CODE_VERSION = code_versions(Path(workflow.basedir) / "tritex")
 
@@ -68,7 +68,7 @@ def unchecked(value):
 
 
 def _feature_args():
-    """The features stage's arguments: only what its backends read (`tritex.settings.FEATURE_BACKENDS`)."""
+    """The features stage's arguments: only what its backends read (`tritex.config.settings.FEATURE_BACKENDS`)."""
     f = CFG["features"]
     args = [f"--backend {shlex.quote(b)}" for b in f["backend"]]
     used = weight_keys(f["backend"])
@@ -120,7 +120,7 @@ def _names_regex(names):
     return "|".join(sorted(map(re.escape, names))) or "$^"
 
 
-# The schema's name pattern (tritex.config.NAME), not a list of every name: matching stays O(1)
+# The schema's name pattern (tritex.config.loading.NAME), not a list of every name: matching stays O(1)
 # with thousands of targets, and unknown names still fail where the config is looked up.
 
 

@@ -92,7 +92,7 @@ properties:
     type: object
     additionalProperties: false
     properties:
-      resolution: {type: integer, minimum: 8, maximum: 1024}  # tritex.checkpoint.MAX_RESOLUTION: what transfer builds from a checkpoint
+      resolution: {type: integer, minimum: 8, maximum: 1024}  # tritex.model.checkpoint.MAX_RESOLUTION: what transfer builds from a checkpoint
       pe_frequencies: {type: integer, minimum: 0}
   model:
     type: object

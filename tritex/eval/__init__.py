@@ -1,0 +1,1 @@
+"""Evaluation: ground-truth deformations, scores of a transfer against them, and the metrics."""

@@ -1,0 +1,1 @@
+"""Meshes: the in-memory type, files in and out (read safely), clean-up, and the mesh stages."""

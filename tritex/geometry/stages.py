@@ -1,0 +1,160 @@
+"""The mesh stages: normalize, simplify, augment, each recording the transform it applied.
+
+Transforms are 4x4 matrices acting on column vectors: p_out = T @ [p_in, 1]. Every stage that
+changes the frame writes its matrix beside its output, so results map back to the original frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tritex.runtime.atomic import json_bytes, write_bytes_atomic, write_files_together
+from tritex.runtime.errors import MeshError
+from tritex.geometry.mesh import Mesh
+from tritex.geometry.mesh_io import glb_bytes, load_mesh, save_glb
+from tritex.geometry.provenance import make_record, stamped
+from tritex.config.settings import CPU, DEFAULT_SEED, Limits
+from tritex.geometry.cleanup import clean, simplify
+
+
+def rotation_matrix(degrees_xyz) -> np.ndarray:
+    """Rotation about X, then Y, then Z (extrinsic), in degrees, as a 4x4 matrix."""
+    ax, ay, az = np.radians(np.asarray(degrees_xyz, dtype=np.float64))
+    cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    out = np.eye(4)
+    out[:3, :3] = rz @ ry @ rx
+    return out
+
+
+def apply_transform(points: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    return points @ transform[:3, :3].T + transform[:3, 3]
+
+
+def transformed(mesh: Mesh, transform: np.ndarray) -> Mesh:
+    """A copy of `mesh` with its vertices moved by `transform` (faces flipped for reflections)."""
+    out = mesh.copy()
+    out.vertices = apply_transform(mesh.vertices, transform)
+    if np.linalg.det(transform[:3, :3]) < 0:
+        out.faces = out.faces[:, ::-1].copy()
+    return out
+
+
+def normalization_transform(vertices: np.ndarray, rotation_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Rotate, centre the bounding box at the origin and scale its longest side to 1."""
+    rot = rotation_matrix(rotation_deg)
+    rotated = apply_transform(vertices, rot)
+    lo, hi = rotated.min(axis=0), rotated.max(axis=0)
+    extent = float((hi - lo).max())
+    if extent <= 0 or not np.isfinite(extent):
+        raise ValueError("mesh has zero extent")
+    centre_scale = np.eye(4)
+    centre_scale[:3, :3] *= 1.0 / extent
+    centre_scale[:3, 3] = -(lo + hi) / 2.0 / extent
+    return centre_scale @ rot
+
+
+@dataclass
+class NormalizeResult:
+    mesh: Mesh
+    transform: np.ndarray  # original frame -> normalized frame
+
+
+def normalize(path, rotation_deg=(0.0, 0.0, 0.0), require_appearance: bool = False, limits: Limits | None = None) -> NormalizeResult:
+    """Load any supported mesh under `limits`, flatten and clean it, and bring it into the normalized frame."""
+    mesh = clean(load_mesh(path, limits), path)
+    if require_appearance and not mesh.has_appearance:
+        raise MeshError(path, "a source mesh needs an appearance (UV texture, base colour or vertex colours); found none")
+    try:
+        transform = normalization_transform(mesh.vertices, rotation_deg)
+    except ValueError as exc:
+        raise MeshError(path, str(exc)) from None
+    return NormalizeResult(transformed(mesh, transform), transform)
+
+
+def transform_record(transform: np.ndarray, **extra) -> dict:
+    """JSON-ready record of a frame change and its inverse."""
+    return {
+        "to_normalized": np.asarray(transform).tolist(),
+        "to_original": np.linalg.inv(transform).tolist(),
+        **extra,
+    }
+
+
+def read_transform(path) -> np.ndarray:
+    """The 4x4 matrix of an augmentation JSON (`transform`) or a normalization JSON (`to_normalized`)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise MeshError(path, f"cannot read transform ({exc})") from None
+    matrix = np.asarray(data.get("transform", data.get("to_normalized")), np.float64)
+    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+        raise MeshError(path, "expected a finite 4x4 'transform' matrix")
+    return matrix
+
+
+def normalize_file(
+    src, out_glb, out_json, rotation_deg=(0.0, 0.0, 0.0), require_appearance=False, limits: Limits | None = None
+) -> NormalizeResult:
+    result = normalize(src, rotation_deg, require_appearance, limits)
+    record = transform_record(result.transform, source=os.fsdecode(src), rotation_deg=list(map(float, rotation_deg)))
+    settings = {"rotation_deg": record["rotation_deg"], "require_appearance": require_appearance,
+                "limits": dataclasses.asdict(limits or Limits())}
+    glb = glb_bytes(result.mesh, make_record("normalize", Path(os.fsdecode(src)).name, settings))
+    write_files_together([(out_glb, glb), (out_json, json_bytes(record))])
+    return result
+
+
+def simplify_file(src, out_glb, max_faces: int) -> Mesh:
+    """`src` decimated to `max_faces`; a mesh already under the budget keeps its bytes, but for its record."""
+    mesh = load_mesh(src)
+    record = make_record("simplify", Path(src).name, {"faces": max_faces})
+    if len(mesh.faces) <= max_faces and Path(src).suffix.lower() == ".glb":
+        write_bytes_atomic(out_glb, stamped(Path(src).read_bytes(), record))
+        return mesh
+    out = simplify(mesh, max_faces) if len(mesh.faces) > max_faces else mesh
+    save_glb(out, out_glb, record)
+    return out
+
+
+@dataclass
+class AugmentConfig:
+    """The `augment` section (its `scale` as `scale_range`) and the seed; defaults from the settings tree."""
+
+    count: int = CPU.augment.count
+    scale_range: tuple[float, float] = CPU.augment.scale
+    rotation_deg: float = CPU.augment.rotation_deg
+    anisotropic: bool = CPU.augment.anisotropic
+    seed: int = DEFAULT_SEED
+
+
+def augmentation_transform(index: int, cfg: AugmentConfig) -> np.ndarray:
+    """The `index`-th preprocessing augmentation: a scale in the range and a rotation up to ±rotation_deg per axis.
+
+    Seeded by (seed, index) only, so each variant is reproducible on its own (one job per variant).
+    """
+    rng = np.random.default_rng([cfg.seed, index])
+    lo, hi = cfg.scale_range
+    scale = rng.uniform(lo, hi, size=3) if cfg.anisotropic else np.full(3, rng.uniform(lo, hi))
+    angles = rng.uniform(-cfg.rotation_deg, cfg.rotation_deg, size=3)
+    s = np.eye(4)
+    s[:3, :3] = np.diag(scale)
+    return rotation_matrix(angles) @ s
+
+
+def augment_file(src, out_glb, out_json, index: int, cfg: AugmentConfig) -> Mesh:
+    mesh = load_mesh(src)
+    t = augmentation_transform(index, cfg)
+    out = transformed(mesh, t)
+    record = {"index": index, "seed": cfg.seed, "transform": t.tolist(), "source": str(src)}
+    glb = glb_bytes(out, make_record("augment", Path(src).name, {"index": index, **dataclasses.asdict(cfg)}))
+    write_files_together([(out_glb, glb), (out_json, json_bytes(record))])
+    return out

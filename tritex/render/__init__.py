@@ -1,0 +1,1 @@
+"""Cameras and images: ray-cast G-buffers, unlit albedo and shaded previews."""

@@ -1,0 +1,1 @@
+"""Pictures and the HTML gallery of a run."""

@@ -1,0 +1,1 @@
+"""Scenes of many assets: split into assets, stylize each, put them back."""

@@ -1,0 +1,277 @@
+"""Non-rigid registration: a target's surface deformed onto its source's, from a start alignment.
+
+Why: a spectral map knows which part is which only as well as the two shapes' intrinsic geometry
+agrees, and different meshes of a category (a cow and a horse) agree poorly; nearest points in the
+shared canonical frame know where parts are but not how they stretch. Deforming the target onto the
+source, then taking closest points, keeps what each knows: the start says which part goes where,
+the deformation absorbs the species' proportions, and a remeshed copy of the source comes out as
+its nearest points, exactly.
+
+How (a symmetric non-rigid ICP in the spirit of Smooth Shells, Eisenberger et al. 2020):
+- the target's spectral mesh (its largest piece) moves by an affine map plus a displacement in its
+  own first k Laplacian eigenfunctions, so every deformation is smooth along the surface, however
+  near two parts lie in space (legs, fins);
+- each round pairs every target vertex with its nearest source sample and every source sample with
+  its nearest target vertex, among those whose normals agree, with robust weights, and solves one
+  small least-squares problem for the affine map and the coefficients, the coefficients penalised by
+  their eigenvalues (the displacement's Dirichlet energy);
+- k grows and the penalty falls, coarse to fine.
+`register` returns the start or the final stage's state, whichever has the lower energy (mean squared
+residual of the symmetric pairing plus the final stage's penalty on the deformation), so a target that
+already lies on its source stays exactly where it is; that energy ranks different starts without
+favouring any one of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tritex.features.geometric import vertex_normals
+from tritex.features.spectral import Spectral
+
+
+@dataclass(frozen=True)
+class RegisterSettings:
+    schedule: tuple[tuple[int, float], ...] = ((6, 0.3), (12, 0.1), (25, 0.03), (50, 0.01), (100, 0.003), (150, 0.001))  # (k, penalty)
+    rounds: int = 5  # ICP rounds per stage of the schedule
+    samples: int = 6000  # source surface samples
+    neighbours: int = 8  # nearest candidates searched for one whose normal agrees
+    normal_agreement: float = 0.3  # cosine a pair's normals must reach
+    affine_penalty: float = 0.1  # keeps the affine part near the start (relative to the data weight)
+    robust: float = 0.05  # residuals beyond this (share of the longest side) are down-weighted
+    tip_radius: float = 0.08  # a tip is the farthest point from the centre within this radius
+    tip_reach: float = 0.2  # tips this close after the coarse stages are paired
+    tip_weight: float = 0.2  # all tip pairs together, against the data weight
+    tip_stage: int = 2  # the stage of the schedule from which tips are paired
+    tip_midline: float = 0.03  # tips nearer the plane of symmetry than this pair only with each other
+    intrinsic_weight: float = 1.0  # pull towards the spectral map's image where it agrees with the deformation
+    intrinsic_reach: float = 0.05  # agreement scale (share of the longest side) of that pull
+    intrinsic_stages: int = 4  # the stages of the schedule that feel it; the last ones fit the surfaces alone
+
+
+@dataclass
+class Registration:
+    """The target's spectral vertices moved onto the source: deformed = affine(vertices) + displacement."""
+
+    affine: np.ndarray  # (4, 4): the start composed with the fitted affine part
+    displacement: np.ndarray  # (n, 3) per spectral vertex, in the source's frame
+    energy: float
+    residual: float  # area-weighted RMS distance of the final symmetric pairing
+    kept_start: bool  # no deformation had a lower energy than the start: the target already lies on the source
+
+    def deformed(self, vertices: np.ndarray) -> np.ndarray:
+        return apply_affine(self.affine, vertices) + self.displacement
+
+
+def apply_affine(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return np.asarray(points, np.float64) @ transform[:3, :3].T + transform[:3, 3]
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def area_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0):
+    """(points, their faces' normals, area per sample): `count` points spread uniformly by area (trimesh)."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    points, face = trimesh.sample.sample_surface(mesh, count, seed=seed)
+    return np.asarray(points), face_normals(vertices, faces)[face], np.full(count, mesh.area / count)
+
+
+def _pairs(query, query_normals, tree, ref_normals, settings: RegisterSettings):
+    """For every query point: its nearest reference point whose normal agrees (else the nearest), and
+    whether the normals agree."""
+    k = min(settings.neighbours, tree.n)
+    dist, idx = tree.query(query, k=k)
+    dist, idx = dist.reshape(len(query), k), idx.reshape(len(query), k)
+    agree = (ref_normals[idx] * query_normals[:, None, :]).sum(axis=2) >= settings.normal_agreement
+    first = np.where(agree.any(axis=1), np.argmax(agree, axis=1), 0)
+    rows = np.arange(len(query))
+    return idx[rows, first], dist[rows, first], agree[rows, first]
+
+
+def _closest(query, query_normals, surface, tree, points, normals, settings: RegisterSettings):
+    """Every query point's closest point on the source surface (exact, libigl), where that face's normal
+    agrees with the query's; elsewhere the nearest agreeing source sample: (points, distances, agree)."""
+    import igl
+
+    vertices, faces = surface
+    dist2, face, closest = igl.point_mesh_squared_distance(np.ascontiguousarray(query), vertices, faces)
+    agree = (face_normals(vertices, faces)[face] * query_normals).sum(axis=1) >= settings.normal_agreement
+    distance = np.sqrt(np.maximum(dist2, 0))
+    if not agree.all():
+        bad = np.flatnonzero(~agree)
+        idx, d, ok = _pairs(query[bad], query_normals[bad], tree, normals, settings)
+        closest[bad], distance[bad], agree[bad] = points[idx], d, ok
+    return closest, distance, agree
+
+
+def tips(vertices: np.ndarray, faces: np.ndarray, radius: float) -> np.ndarray:
+    """Indices of the surface's tips: each vertex geodesically farthest from the surface's centre within
+    `radius` of it and standing out by at least half that (a nose, a foot, a tail's end, a fin's point).
+
+    Thin parts carry little area, so the surface terms barely see a tail or a leg that is off; paired
+    tips pull the ends of the limbs onto the ends of the limbs.
+    """
+    import potpourri3d as pp3d
+    from scipy.spatial import cKDTree
+
+    centre = int(np.argmin(np.linalg.norm(vertices - vertices.mean(axis=0), axis=1)))
+    distance = pp3d.MeshHeatMethodDistanceSolver(np.asarray(vertices, np.float64), np.asarray(faces, np.int64)).compute_distance(centre)
+    distance = np.where(np.isfinite(distance), distance, 0.0)
+    out = []
+    tree = cKDTree(vertices)
+    for i in np.argsort(-distance):
+        near = tree.query_ball_point(vertices[i], radius)
+        if distance[i] >= distance[near].max() and distance[i] - distance[near].min() >= radius / 2:
+            out.append(i)
+    return np.asarray(out, np.int64)
+
+
+def _side(points: np.ndarray, midline: float) -> np.ndarray:
+    """-1, 0 or 1: left of, on, or right of the source's plane of symmetry (x = 0 in the canonical frame)."""
+    return np.where(np.abs(points[:, 0]) < midline, 0, np.sign(points[:, 0])).astype(np.int64)
+
+
+def _paired_tips(target_points, source_points, reach: float, midline: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Mutual nearest (target tip, source tip) pairs closer than `reach`, on the same side of the plane of
+    symmetry (a tail's tip on the midline pairs with a midline tip, never with a hip): (target rows, source rows)."""
+    if not len(target_points) or not len(source_points):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    d = np.linalg.norm(target_points[:, None] - source_points[None], axis=2)
+    if midline > 0:
+        d = np.where(_side(target_points, midline)[:, None] == _side(source_points, midline)[None], d, np.inf)
+    t_best, s_best = np.argmin(d, axis=1), np.argmin(d, axis=0)
+    rows = np.flatnonzero((s_best[t_best] == np.arange(len(target_points))) & (d[np.arange(len(d)), t_best] < reach))
+    return rows, t_best[rows]
+
+
+def _weights(distance, agree, area, scale):
+    w = area * np.minimum(1.0, scale / np.maximum(distance, 1e-12))
+    return np.where(agree, w, 0.1 * w)
+
+
+def _backward(points, normals, current, faces, normals_t, settings: RegisterSettings):
+    """Every source sample's closest point on the deformed target's surface: (the sparse matrix of its
+    barycentrics over the target's vertices, distances, whether the face's normal agrees)."""
+    import igl
+    import scipy.sparse as sp
+
+    dist2, face, closest = igl.point_mesh_squared_distance(np.ascontiguousarray(points), np.ascontiguousarray(current), faces)
+    tri = current[faces[face]]
+    bary = igl.barycentric_coordinates(closest, np.ascontiguousarray(tri[:, 0]), np.ascontiguousarray(tri[:, 1]),
+                                       np.ascontiguousarray(tri[:, 2]))
+    bary = np.clip(np.nan_to_num(np.asarray(bary, np.float64), nan=1 / 3), 0, 1)
+    bary /= np.maximum(bary.sum(axis=1, keepdims=True), 1e-12)
+    corners = faces[face].copy()
+    distance = np.sqrt(np.maximum(dist2, 0))
+    agree = (face_normals(current, faces)[face] * normals).sum(axis=1) >= settings.normal_agreement
+    if not agree.all():  # the other side of a thin part: the nearest target vertex whose normal agrees instead
+        from scipy.spatial import cKDTree
+
+        bad = np.flatnonzero(~agree)
+        idx, d, ok = _pairs(points[bad], normals[bad], cKDTree(current), normals_t, settings)
+        corners[bad], bary[bad], distance[bad], agree[bad] = idx[:, None], [1.0, 0.0, 0.0], d, ok
+    rows = np.repeat(np.arange(len(points)), 3)
+    matrix = sp.csr_matrix((bary.reshape(-1), (rows, corners.reshape(-1))), shape=(len(points), len(current)))
+    return matrix, distance, agree
+
+
+@dataclass
+class SourceSurface:
+    """What every registration onto one source reads of it: the surface, area samples with their normals
+    and a k-d tree over them, built once for all starts."""
+
+    surface: tuple[np.ndarray, np.ndarray]
+    points: np.ndarray
+    normals: np.ndarray
+    area: np.ndarray
+    tree: object
+
+
+def source_surface(vertices: np.ndarray, faces: np.ndarray, settings: RegisterSettings) -> SourceSurface:
+    from scipy.spatial import cKDTree
+
+    surface = (np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64))
+    points, normals, area = area_samples(*surface, settings.samples)
+    return SourceSurface(surface, points, normals, area, cKDTree(points))
+
+
+def register(target: Spectral, source: SourceSurface, start: np.ndarray, settings: RegisterSettings = RegisterSettings(),
+             source_tips: np.ndarray | None = None, target_tips: np.ndarray | None = None,
+             intrinsic: np.ndarray | None = None) -> Registration:
+    """Deform `target`'s spectral mesh, first moved by the 4x4 `start`, onto the source's surface.
+
+    `source_tips` (points, `tips` of the source) are paired with `target_tips` (the target spectral mesh's
+    `tips`, vertex indices) from `tip_stage` on.
+    `intrinsic` (the spectral map's image of every target spectral vertex) guides the first
+    `intrinsic_stages` where it agrees with the deformation: into the right valley on a bent or
+    stretched copy, and nowhere where it swapped two parts; the last stages fit the surfaces alone, so
+    a target that lies on its source (a remeshed copy) is a fixed point: both pairings are exact there.
+    """
+    surface, points, normals, area, source_tree = source.surface, source.points, source.normals, source.area, source.tree
+    faces = np.ascontiguousarray(target.faces, np.int64)
+    base = apply_affine(start, target.vertices)
+    centre = (target.areas @ base) / target.areas.sum()
+    rel = base - centre
+    k_max = min(target.evecs.shape[1], max(k for k, _ in settings.schedule))
+    phi = target.evecs[:, :k_max]
+    lam = np.maximum(target.evals[:k_max], 0.0)
+    t_area = target.areas / target.areas.sum()
+    s_area = area / area.sum()
+    coef = np.zeros((3 + k_max, 3))
+    coef[:3] = np.eye(3)
+    current = base.copy()
+    target_tips = target_tips if source_tips is not None and target_tips is not None else np.zeros(0, np.int64)
+    tip_vertices, tip_points = np.zeros(0, np.int64), np.zeros((0, 3))
+    final_penalty = settings.schedule[-1][1]
+    best = (float("inf"), float("inf"), current, coef, True)  # (energy, residual, vertices, coefficients, the start?)
+    for stage, (k, penalty) in enumerate(settings.schedule):
+        k = min(k, k_max)
+        design = np.concatenate([rel, phi[:, :k]], axis=1)
+        if stage == settings.tip_stage and len(target_tips):
+            rows, cols = _paired_tips(current[target_tips], source_tips, settings.tip_reach, settings.tip_midline)
+            tip_vertices, tip_points = target_tips[rows], source_tips[cols]
+        for _ in range(settings.rounds):
+            normals_t = vertex_normals(current, target.faces)
+            near, d_f, ok_f = _closest(current, normals_t, surface, source_tree, points, normals, settings)
+            back, d_b, ok_b = _backward(points, normals, current, faces, normals_t, settings)
+            residual = float(np.sqrt(((t_area * d_f**2).sum() + (s_area * d_b**2).sum()) / 2))
+            energy = residual**2 + final_penalty * float((lam[:, None] * coef[3:] ** 2).sum())
+            if not np.isfinite(best[0]) or (stage == len(settings.schedule) - 1 and energy < best[0]):
+                best = (energy, residual, current, coef, not np.isfinite(best[0]))  # the start, then the final stage's
+            w_f = _weights(d_f, ok_f, t_area, settings.robust)
+            w_b = _weights(d_b, ok_b, s_area, settings.robust)
+            weight = w_f.copy()
+            rhs_points = w_f[:, None] * (near - centre)
+            if intrinsic is not None and stage < settings.intrinsic_stages:
+                gap = np.linalg.norm(current - intrinsic, axis=1)
+                w_int = settings.intrinsic_weight * t_area * np.exp(-((gap / settings.intrinsic_reach) ** 2))
+                weight += w_int
+                rhs_points += w_int[:, None] * (intrinsic - centre)
+            if len(tip_vertices):
+                w_tip = settings.tip_weight * float(weight.sum() + w_b.sum()) / len(tip_vertices)
+                np.add.at(weight, tip_vertices, w_tip)
+                np.add.at(rhs_points, tip_vertices, w_tip * (tip_points - centre))
+            back_design = back @ design  # each sample's closest target point, as a row of the same unknowns
+            total = float(weight.sum() + w_b.sum())
+            reg = np.concatenate([np.full(3, settings.affine_penalty), penalty * lam[:k]]) * total
+            lhs = design.T @ (weight[:, None] * design) + back_design.T @ (w_b[:, None] * back_design) + np.diag(reg)
+            rhs = design.T @ rhs_points + back_design.T @ (w_b[:, None] * (points - centre))
+            rhs[:3] += settings.affine_penalty * total * coef[:3]  # towards the affine map so far
+            solved = np.linalg.solve(lhs, rhs)
+            coef = np.zeros_like(coef)
+            coef[:3], coef[3 : 3 + k] = solved[:3], solved[3:]
+            current = centre + design @ solved
+    energy, residual, current, coef, kept_start = best  # the start itself, where the deformation cannot better it
+    affine = np.eye(4)
+    affine[:3, :3] = coef[:3].T
+    affine[:3, 3] = centre - centre @ coef[:3]
+    full = affine @ start
+    return Registration(full, current - apply_affine(full, target.vertices), energy, residual, kept_start)
