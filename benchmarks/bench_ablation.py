@@ -49,7 +49,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import ground_truth  # noqa: E402
+import measurement  # noqa: E402
+import plots  # noqa: E402
+import reporting  # noqa: E402
+import workflow_runs  # noqa: E402
+from tritex.transfer.methods import METHODS  # noqa: E402
 
 # variant -> (flags of `tritex train`, uses the preprocessing variants, config sections laid over the
 # workflow's --settings) for a model of its own; None: reuses the full model (nn) or needs none
@@ -89,9 +96,9 @@ def train_variant(work: Path, source: str, variant: str, flags, with_variants: b
                   steps: int, threads: int) -> tuple[Path, dict]:
     """One `tritex train` run on the workflow's prepared inputs (cached under the key of the training code
     and every setting of the run)."""
-    key = common.cache_key({"source": source, "variant": variant, "flags": list(flags), "with_variants": with_variants,
+    key = caches.cache_key({"source": source, "variant": variant, "flags": list(flags), "with_variants": with_variants,
                             "count": count, "settings": settings, "steps": steps},
-                           common.TRAIN_MODULES + common.PREPARE_MODULES + ["tritex.cli"])
+                           caches.TRAIN_MODULES + caches.PREPARE_MODULES + ["tritex.cli"])
     model = work / "ablation" / slug(variant) / f"{source}_s{steps}_{key}.pt"
     if model.exists():
         return model, {"seconds": float("nan"), "peak_rss_mb": float("nan")}
@@ -104,33 +111,36 @@ def train_variant(work: Path, source: str, variant: str, flags, with_variants: b
     argv = ["train", r / "normalized" / f"{source}.glb", model, "--features", *features, "--transforms", *transforms,
             "--normalization", r / "normalized" / f"{source}.json", "--preset", "cpu", "--settings", settings,
             "--steps", str(steps), "--threads", str(threads), *flags]
-    return model, common.measure_command("tritex.cli", argv, threads=threads)
+    return model, measurement.measure_command("tritex.cli", argv, threads=threads)
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "ablation")
+    p = benchenv.parser(__doc__, "ablation")
     p.add_argument("--steps", type=int, help="training steps of every variant (default: the cpu preset's 1500; quick 20)")
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), metavar="VARIANT",
                    help=f"only these rows (default all: {', '.join(VARIANTS)})")
     p.add_argument("--results-name", default="ablation",
                    help="name of the results file and report (a reduced run of some rows, e.g. ablation_heads, keeps the full table's)")
-    common.add_evaluation_arguments(p)
+    ground_truth.add_evaluation_arguments(p)
     a = p.parse_args(argv)
     variants = {k: v for k, v in VARIANTS.items() if not a.variants or k in a.variants}
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
     from tritex.config.loading import resolve
-    from tritex.transfer.apply import BakeSettings, SourceAsset, load_model, transfer_one
+    from tritex.config.settings import Bake
+    from tritex.transfer.source_asset import SourceAsset
+    from tritex.transfer.network_field import load_model
+    from tritex.transfer.apply import transfer_one
 
     out = Path(a.out)
-    work, config, pairs = common.gt_work(out, a.steps, a.quick, a.sources)
+    work, config, pairs = ground_truth.gt_work(out, a.steps, a.quick, a.sources)
     resolved = resolve(config)
     steps = resolved["train"]["steps"]
-    settings = common.train_settings(config)
-    bake = BakeSettings.from_section(resolved["bake"])
+    settings = workflow_runs.train_settings(config)
+    bake = Bake(**resolved["bake"])
     size = a.eval_size or (128 if a.quick else 256)
     sources = list(dict.fromkeys(q["source"] for q in pairs))
     workflow_models = {q["source"]: work / "results" / "models" / q["wf_category"] / f"{q['source']}.pt" for q in pairs}
-    prep = common.run_snakemake(work, common.gt_inputs(pairs, config) + [str(m.relative_to(work)) for m in workflow_models.values()])
+    prep = workflow_runs.run_snakemake(work, ground_truth.gt_inputs(pairs, config) + [str(m.relative_to(work)) for m in workflow_models.values()])
 
     models, train_rows = {}, []
     for source in sources:
@@ -152,21 +162,21 @@ def main(argv=None):
         source_asset = SourceAsset.load(r / "normalized" / f"{source}.glb", r / "features" / f"{source}.h5")
         for variant in variants:
             method = "nn" if variant.startswith("w/o network") else "fmap" if variant.startswith("fmap") else "network"
-            model = None if method == "fmap" else load_model(models[source, variant], "cpu")
+            model = load_model(models[source, variant], "cpu") if METHODS[method].needs_model or METHODS[method].reference_stands_in else None
             palette = "none" if variant.endswith("no palette snap") else resolved["transfer"]["palette"]
             # the source's files: fmap needs them, the source-point head copies its full-resolution texels
-            asset = source_asset if method == "fmap" or variant.startswith("source-point head") else None
+            asset = source_asset if METHODS[method].needs_source or variant.startswith("source-point head") else None
             for pair in (q for q in pairs if q["source"] == source):
-                files = common.gt_prepared(pair, work)
+                files = ground_truth.gt_prepared(pair, work)
                 glb = out / "work" / "ablation" / slug(variant) / f"{pair['target']}.glb"
-                transfer_one(model, files["mesh"], files["features"], files["frame"], glb, method, bake, palette, asset)
-                score = common.score_result(pair, work, glb, size, a.inception, a.clip)
+                transfer_one(model, files["mesh"], files["features"], files["frame"], glb, method, bake, palette, asset, align="none")
+                score = ground_truth.score_result(pair, work, glb, size, a.inception, a.clip)
                 rows.append({"category": pair["category"], "source": source, "target": pair["target"], "variant": variant} | score)
             print(f"# scored {source} {variant}", file=sys.stderr, flush=True)
 
-    summary = common.category_summary(rows, "variant")
+    summary = ground_truth.category_summary(rows, "variant")
     overall = [r for r in summary if r["category"] == "ALL"]
-    keys = [k for k in common.METRICS if k in overall[0]]
+    keys = [k for k in ground_truth.METRICS if k in overall[0]]
     digits = {"psnr": 2, "ssim": 3, "delta_e": 2, "sharpness": 3, "hist_to_source": 3, "sifid": 3, "clip": 3}
     paper = [{"variant": v, "paper SIFID": s, "paper CLIP": c} for v, (s, c) in PAPER.items()]
     md = [
@@ -176,23 +186,23 @@ def main(argv=None):
         f"L_app is the cpu preset's `{resolved['train']['appearance_loss']}` loss (weight {resolved['train']['appearance_weight']}); "
         f"palette `{resolved['transfer']['palette']}` for every network row but the one that says otherwise.\n",
         "Mean of the category means (PSNR, SSIM, sharpness: higher is better; ΔE, histogram distance: lower):\n",
-        common.table(overall, ["variant", "pairs", *keys], digits),
+        reporting.Table("summary", overall, ["variant", "pairs", *keys], digits),
         "Per category:\n",
-        common.table(sorted((r for r in summary if r["category"] != "ALL"), key=lambda r: r["category"]),
+        reporting.Table("categories", sorted((r for r in summary if r["category"] != "ALL"), key=lambda r: r["category"]),
                      ["category", "variant", "pairs", *keys], digits),
         "The paper's table (SIFID lower, CLIP higher is better), for its structure:\n",
-        common.table(paper),
+        reporting.Table("paper", paper),
         "Training cost per variant (fresh `tritex train` process; NaN: model reused from an earlier run):\n",
-        common.table(train_rows, digits={"train_s": 1, "peak_rss_mb": 0}),
+        reporting.Table("train", train_rows, digits={"train_s": 1, "peak_rss_mb": 0}),
     ]
-    common.plot_bars(out / "ablation.png", [r["variant"] for r in overall], {"PSNR (dB)": [r["psnr"] for r in overall]},
+    plots.plot_bars(out / "ablation.png", [r["variant"] for r in overall], {"PSNR (dB)": [r["psnr"] for r in overall]},
                      "PSNR (dB), mean of categories", "Ablation: PSNR per variant")
     md.append("![ablation PSNR](ablation.png)\n")
     fresh = [r for r in train_rows if r["train_s"] == r["train_s"]]  # NaN: reused, not timed
     values = {"train": {"min_s": min(r["train_s"] for r in fresh), "max_s": max(r["train_s"] for r in fresh),
                         "min_rss_gb": min(r["peak_rss_mb"] for r in fresh) / 1024,
                         "max_rss_gb": max(r["peak_rss_mb"] for r in fresh) / 1024}} if fresh else {}
-    common.write_report(out, a.results_name, "\n".join(md), {"": summary, "pairs": rows, "train": train_rows}, values=values, quick=a.quick)
+    reporting.write_report(out, a.results_name, md, {"": summary, "pairs": rows, "train": train_rows}, values=values, quick=a.quick)
 
 
 if __name__ == "__main__":

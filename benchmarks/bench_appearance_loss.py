@@ -25,14 +25,16 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from tritex.config.loading import resolve  # noqa: E402
-from tritex.eval.evaluate import evaluate_field, markdown_table  # noqa: E402
+from tritex.eval.evaluate import evaluate_field  # noqa: E402
 from tritex.features import FeatureConfig, extract_features, feature_attrs  # noqa: E402
 from tritex.features.store import read_features, write_features  # noqa: E402
 from tritex.geometry.mesh_io import load_mesh  # noqa: E402
-from tritex.geometry.stages import AugmentConfig, augment_file, normalize_file, simplify_file  # noqa: E402
+from tritex.config.settings import Augment  # noqa: E402
+from tritex.geometry.stages import augment_file, normalize_file, simplify_file  # noqa: E402
 from tritex.model.train import TrainConfig, train  # noqa: E402
 from tritex.features import settings_json as feature_settings_json  # noqa: E402
-from tritex.transfer.apply import load_model, network_field  # noqa: E402
+from tritex.transfer.network_field import load_model, network_field  # noqa: E402
+import reporting  # noqa: E402  (benchmarks/reporting.py, beside this script)
 
 MESHES = REPO / "resources" / "meshes"
 SOURCES = {
@@ -52,7 +54,7 @@ def prepare(work: Path, rel: str, rotation, resolved: dict):
     fcfg = FeatureConfig()
     meshes = [work / "s.glb"]
     transforms = []
-    aug = AugmentConfig(count=resolved["augment"]["count"])
+    aug = Augment(count=resolved["augment"]["count"])
     for k in range(aug.count):
         augment_file(work / "s.glb", work / f"a{k}.glb", work / f"a{k}.json", k, aug)
         meshes.append(work / f"a{k}.glb")
@@ -92,7 +94,7 @@ def main(argv=None):
                 rows.append({"mesh": name, "L_app": label, "weight": weight, "psnr": scores["psnr"],
                              "sharpness": scores["sharpness"], "ssim": scores["ssim"]})
                 print(rows[-1], flush=True)
-    print(markdown_table(rows, ["mesh", "L_app", "weight", "psnr", "sharpness", "ssim"]))
+    reporting.print_report("appearance_loss", [reporting.Table("losses", rows, ["mesh", "L_app", "weight", "psnr", "sharpness", "ssim"])])
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ included), dilate (gutter passes + quantisation). `bake_texture` is the whole ca
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from pathlib import Path
@@ -20,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tritex.transfer.bake import bake_texture, dilate, query_colors, rasterize_uv, xatlas_uvs  # noqa: E402
 from tritex.geometry.mesh_io import load_mesh  # noqa: E402
 from tritex.geometry.mesh import Mesh  # noqa: E402
+import reporting  # noqa: E402  (benchmarks/reporting.py, beside this script)
 
 MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 
@@ -60,23 +62,23 @@ def stages(mesh: Mesh, size: int, own: bool) -> dict:
     return row
 
 
-def main():
+def main(argv=None):
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     cases = [("bumpy icosphere, no UVs (xatlas)", bumpy_sphere(), False)]
     blub = load_mesh(MESHES / "fish" / "blub.glb")
     cases.append(("blub, own UVs", Mesh(blub.vertices, blub.faces, uv=blub.uv), True))
     sphere_atlas = xatlas_uvs(cases[0][1], 1024, 4)
     cases.append(("bumpy icosphere, its xatlas UVs as own", sphere_atlas, True))
 
-    print("| mesh | faces | size | texels baked | xatlas s | raster s | query s | dilate s | bake_texture s |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    rows = []
     for name, mesh, own in cases:
         for size in (512, 1024):
             r = stages(mesh, size, own)
-            xatlas = "-" if own else f"{r['xatlas']:.2f}"
-            print(
-                f"| {name} | {len(mesh.faces)} | {size} | {r['texels']} | {xatlas} | {r['raster']:.2f} | "
-                f"{r['query']:.2f} | {r['dilate']:.2f} | {r['bake_texture']:.2f} |"
-            )
+            rows.append({"mesh": name, "faces": len(mesh.faces), "size": size, "texels baked": r["texels"],
+                         "xatlas s": "-" if own else f"{r['xatlas']:.2f}",
+                         **{f"{stage} s": f"{r[stage]:.2f}" for stage in ("raster", "query", "dilate", "bake_texture")}})
+    columns = list(rows[0])
+    reporting.print_report("bake", [reporting.Table("bake", rows, columns, right=columns[1:])])
 
 
 if __name__ == "__main__":

@@ -38,7 +38,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import ground_truth  # noqa: E402
+import plots  # noqa: E402
+import reporting  # noqa: E402
+import workflow_runs  # noqa: E402
 
 METHODS = ("network", "network, no palette snap", "nn", "nearest point", "mean colour")
 SAMPLES = 200_000
@@ -76,45 +80,48 @@ def mean_colour_field(colors):
 def bake_field(pair, work: Path, field, settings, out_glb) -> None:
     from tritex.transfer.bake import export_glb
     from tritex.geometry.mesh_io import load_mesh
-    from tritex.transfer.apply import bake, read_frame
+    from tritex.transfer.bake import bake
+    from tritex.geometry.stages import read_frame
 
-    files = common.gt_prepared(pair, work)
+    files = ground_truth.gt_prepared(pair, work)
     export_glb(bake(load_mesh(files["mesh"]), field, settings), out_glb, read_frame(files["frame"]))
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "baselines")
+    p = benchenv.parser(__doc__, "baselines")
     p.add_argument("--steps", type=int, help="training steps per source (default: the cpu preset's 1500; quick 20)")
-    common.add_evaluation_arguments(p)
+    ground_truth.add_evaluation_arguments(p)
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
     from tritex.config.loading import resolve
-    from tritex.transfer.apply import BakeSettings, load_model, transfer_one
+    from tritex.config.settings import Bake
+    from tritex.transfer.network_field import load_model
+    from tritex.transfer.apply import transfer_one
 
     out = Path(a.out)
-    work, config, pairs = common.gt_work(out, a.steps, a.quick, a.sources)
+    work, config, pairs = ground_truth.gt_work(out, a.steps, a.quick, a.sources)
     resolved = resolve(config)
-    settings = BakeSettings.from_section(resolved["bake"])
+    settings = Bake(**resolved["bake"])
     size = a.eval_size or (128 if a.quick else 256)
-    wall = common.run_snakemake(work, [str(common.gt_prepared(q, work)["network"].relative_to(work)) for q in pairs])
+    wall = workflow_runs.run_snakemake(work, [str(ground_truth.gt_prepared(q, work)["network"].relative_to(work)) for q in pairs])
 
     rows = []
     models, samples = {}, {}
     for pair in pairs:
-        files = common.gt_prepared(pair, work)
+        files = ground_truth.gt_prepared(pair, work)
         src = pair["source"]
         if src not in models:
             models[src] = load_model(work / "results" / "models" / pair["wf_category"] / f"{src}.pt", "cpu")
             samples[src] = source_samples(files["source"])
         base = out / "work" / "baselines" / src
-        tsv = common.job_benchmarks(work, ["transfer"], match=lambda rel, t=pair["target"]: rel.stem == t)
+        tsv = workflow_runs.job_benchmarks(work, ["transfer"], match=lambda rel, t=pair["target"]: rel.stem == t)
         results = {"network": (files["network"], tsv[0]["s"] if tsv else float("nan"))}
         start = time.perf_counter()
-        transfer_one(models[src], files["mesh"], files["features"], files["frame"], base / f"{pair['target']}_nn.glb", "nn", settings)
+        transfer_one(models[src], files["mesh"], files["features"], files["frame"], base / f"{pair['target']}_nn.glb", "nn", settings, "none", align="none")
         results["nn"] = (base / f"{pair['target']}_nn.glb", time.perf_counter() - start)
         start = time.perf_counter()
         transfer_one(models[src], files["mesh"], files["features"], files["frame"], base / f"{pair['target']}_raw.glb",
-                     "network", settings, "none")
+                     "network", settings, "none", align="none")
         results["network, no palette snap"] = (base / f"{pair['target']}_raw.glb", time.perf_counter() - start)
         for method, field in (("nearest point", nearest_point_field(*samples[src])), ("mean colour", mean_colour_field(samples[src][1]))):
             glb = base / f"{pair['target']}_{method.replace(' ', '_')}.glb"
@@ -123,14 +130,14 @@ def main(argv=None):
             results[method] = (glb, time.perf_counter() - start)
         for method in METHODS:
             glb, seconds = results[method]
-            score = common.score_result(pair, work, glb, size, a.inception, a.clip)
+            score = ground_truth.score_result(pair, work, glb, size, a.inception, a.clip)
             rows.append({"category": pair["category"], "source": src, "target": pair["target"], "method": method} | score | {"colour_s": seconds})
         print(f"# {pair['target']}: " + ", ".join(f"{r['method']} {r['psnr']:.2f} dB" for r in rows[-len(METHODS):]),
               file=sys.stderr, flush=True)
 
-    summary = common.category_summary(rows, "method")
+    summary = ground_truth.category_summary(rows, "method")
     overall = [r for r in summary if r["category"] == "ALL"]
-    keys = [k for k in common.METRICS if k in overall[0]]
+    keys = [k for k in ground_truth.METRICS if k in overall[0]]
     digits = {"psnr": 2, "ssim": 3, "delta_e": 2, "sharpness": 3, "hist_to_source": 3, "sifid": 3, "clip": 3}
     md = [
         f"## Quality: network against baselines ({'quick' if a.quick else 'full'})\n",
@@ -140,14 +147,14 @@ def main(argv=None):
         f"bake {settings.size}^2, evaluation views {size}^2; "
         f"workflow (preparation, training, network transfer) {wall:.0f} s (less where an earlier run's files were reused).\n",
         "Mean of the category means (PSNR, SSIM, sharpness: higher is better; ΔE, histogram distance: lower):\n",
-        common.table(overall, ["method", "pairs", *keys], digits),
+        reporting.Table("summary", overall, ["method", "pairs", *keys], digits),
         "Per category:\n",
-        common.table(sorted((r for r in summary if r["category"] != "ALL"), key=lambda r: r["category"]),
+        reporting.Table("categories", sorted((r for r in summary if r["category"] != "ALL"), key=lambda r: r["category"]),
                      ["category", "method", "pairs", *keys], digits),
     ]
     groups = sorted({r["category"] for r in summary}, key=lambda c: (c == "ALL", c))
     for metric, label in (("psnr", "PSNR (dB)"), ("delta_e", "CIEDE2000")):
-        common.plot_bars(out / f"baselines_{metric}.png", groups,
+        plots.plot_bars(out / f"baselines_{metric}.png", groups,
                          {m: [next(r[metric] for r in summary if r["method"] == m and r["category"] == g) for g in groups] for m in METHODS},
                          label, f"{label} per category and method")
         md.append(f"![{metric}](baselines_{metric}.png)\n")
@@ -155,7 +162,7 @@ def main(argv=None):
     md.append(f"Network against NN in feature space (the paper's required comparison): PSNR {network['psnr']:.2f} vs "
               f"{nn['psnr']:.2f} dB, sharpness {network['sharpness']:.3f} vs {nn['sharpness']:.3f}, "
               f"ΔE {network['delta_e']:.2f} vs {nn['delta_e']:.2f}.\n")
-    common.write_report(out, "baselines", "\n".join(md), {"": summary, "pairs": rows}, quick=a.quick)
+    reporting.write_report(out, "baselines", md, {"": summary, "pairs": rows}, quick=a.quick)
 
 
 if __name__ == "__main__":

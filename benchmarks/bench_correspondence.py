@@ -42,9 +42,13 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import mesh_sets  # noqa: E402
+import reporting  # noqa: E402
 from bench_keypoints import load_collection  # noqa: E402
 from tritex.eval.deform import PARTWISE  # noqa: E402
+from tritex.transfer.methods import METHODS  # noqa: E402
 
 # benchmark name -> (category, file under resources/meshes): every UV-textured mesh (MANIFEST.md), the thin
 # symmetric clownfish, and two vertex-coloured quadrupeds with long legs and necks for the part-wise changes
@@ -73,7 +77,7 @@ def prepare(raw, folder: Path, fcfg, faces: int):
     """The workflow's per-asset chain into `folder`/<cache key>: (normalized GLB, features, frame JSON)."""
     from tritex.transfer.apply import prepare_raw
 
-    folder = folder / common.cache_key({"raw": common.repo_rel(raw), "faces": faces, "features": repr(fcfg)},
+    folder = folder / caches.cache_key({"raw": caches.repo_rel(raw), "faces": faces, "features": repr(fcfg)},
                                        ["tritex.transfer.apply", "tritex.eval.deform", "benchmarks/bench_correspondence.py"])
     done = (folder / "normalized.glb", folder / "features.h5", folder / "frame.json")
     if all(p.exists() for p in done):
@@ -114,7 +118,7 @@ def scored(category, source, target, method, scores: dict) -> dict:
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "correspondence")
+    p = benchenv.parser(__doc__, "correspondence")
     p.add_argument("--meshes", nargs="+", choices=sorted(TEXTURED), help="source meshes (default: all textured)")
     p.add_argument("--deformations", nargs="+", choices=DEFORMATIONS, help="default: all (part-wise ones only where the category has the part)")
     p.add_argument("--network-steps", type=int, default=0, help="also train a network for this many steps (0: no network)")
@@ -124,7 +128,7 @@ def main(argv=None):
                    help="report only the targets whose scores are cached for this code (no computing); lists the rest")
     p.add_argument("--no-align-row", action="store_true", help="score nn without alignment on every target (default: rotated ones)")
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
 
     from tritex.transfer.bake import export_glb
     from tritex.config.loading import resolve
@@ -134,7 +138,12 @@ def main(argv=None):
     from tritex.geometry.stages import normalize_file
     from tritex.geometry.mesh_io import load_mesh
     from tritex.eval.metrics.protocol import average_by_category
-    from tritex.transfer.apply import BakeSettings, SourceAsset, bake, load_model, read_frame, transfer_one
+    from tritex.config.settings import Bake
+    from tritex.transfer.source_asset import SourceAsset
+    from tritex.transfer.bake import bake
+    from tritex.transfer.network_field import load_model
+    from tritex.geometry.stages import read_frame
+    from tritex.transfer.apply import transfer_one
 
     names = a.meshes or (["blub", "spot", "bob", "kenney"] if a.quick else sorted(TEXTURED))
     deformations = a.deformations or (["bend", "bend_rotate"] if a.quick else DEFORMATIONS)
@@ -144,9 +153,9 @@ def main(argv=None):
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
     faces = resolved["simplify"]["faces"]
-    settings = BakeSettings.from_section(resolved["bake"])
+    settings = Bake(**resolved["bake"])
     rows, timings, missing = [], [], []
-    key = common.cache_key({"size": size, "bake": resolved["bake"], "faces": faces, "features": repr(fcfg), "rotate": ROTATE,
+    key = caches.cache_key({"size": size, "bake": resolved["bake"], "faces": faces, "features": repr(fcfg), "rotate": ROTATE,
                             "canonical": load_collection()}, SCORED_MODULES)
     rotations = {e["file"]: e["rotate_y"] for e in load_collection().values()}
     for name in names:
@@ -166,7 +175,7 @@ def main(argv=None):
             continue
         canonical = work / "canonical" / f"{name}_ry{rotations[rel]:g}.glb"  # the source in the collection's canonical frame
         if not canonical.exists():
-            normalize_file(common.mesh_file(rel), canonical, canonical.with_suffix(".json"), (0.0, rotations[rel], 0.0))
+            normalize_file(mesh_sets.mesh_file(rel), canonical, canonical.with_suffix(".json"), (0.0, rotations[rel], 0.0))
         manifest = make_benchmark({"meshes": {name: str(canonical)}, "deformations": mine, "seed": 0,
                                    "params": {k: v for k, v in ROTATE.items() if k in mine}}, gt_dir)
         for r in manifest:
@@ -176,7 +185,7 @@ def main(argv=None):
         point_field = nearest_point(source.mesh)
         model = None
         if with_network:
-            model_path = common.tiny_model(work / "models" / f"{name}_{a.network_steps}", canonical, a.network_steps,
+            model_path = caches.tiny_model(work / "models" / f"{name}_{a.network_steps}", canonical, a.network_steps,
                                            view_bank=48, threads=a.threads)
             model = load_model(model_path, "cpu")
         targets = [("self", canonical, canonical)]
@@ -267,7 +276,7 @@ def main(argv=None):
         for name in names:
             pair = {r["target"]: min(r["psnr"], ROTATION_CAP) for r in rows if r["source"] == name and r["method"] == method}
             gaps += [(pair[u] - pair[r], f"{name} {r}") for r, u in ROTATED_PAIRS.items() if r in pair and u in pair]
-        if gaps and method in ("fmap", "nn", "network"):
+        if gaps and method in METHODS:  # a transfer method, not a reference such as the nearest point
             worst = max(gaps)
             checks.append((f"{method}: no turned target loses more than 1 dB against its twin", worst[0] <= 1.0,
                            f"largest drop {worst[0]:.2f} dB ({worst[1]}) over {len(gaps)} pairs"))
@@ -278,19 +287,19 @@ def main(argv=None):
         if mine:
             time_rows.append({"method": method, "transfers": len(mine), "mean_s": sum(mine) / len(mine), "max_s": max(mine)})
     digits = {"psnr": 2, "sharpness": 3, "hist_to_source": 4, "mean_s": 2, "max_s": 2}
-    markdown = "\n\n".join([
+    markdown = [
         "# Correspondence on ground-truth targets",
         f"Sources: {', '.join(names)}; deformations: {', '.join(deformations)}; evaluation {size}^2, 10 views."
         + (f" Not measured (no cached scores): {', '.join(missing)}." if missing else ""),
-        "## Deformed targets, by category\n\n" + common.table(summary, digits=digits),
-        "## By target (mean of categories)\n\n" + common.table(by_deformation, digits=digits),
-        "## Goals\n\n" + common.table(check_rows),
-        "## Transfer time per target (prepared target; includes the correspondence for fmap and aligned nn)\n\n"
-        + common.table(time_rows, digits=digits),
-        "## Machine\n\n" + common.machine_markdown(),
-    ])
-    common.write_report(out, "correspondence", markdown, {"": summary, "pairs": common.fmt_rows(rows, digits)},
-                        values={"not_measured": missing}, quick=a.quick)
+        "## Deformed targets, by category", reporting.Table("categories", summary, digits=digits),
+        "## By target (mean of categories)", reporting.Table("targets", by_deformation, digits=digits),
+        "## Goals", reporting.Table("goals", check_rows),
+        "## Transfer time per target (prepared target; includes the correspondence for fmap and aligned nn)",
+        reporting.Table("timings", time_rows, digits=digits),
+        "## Machine", reporting.machine_markdown(),
+    ]
+    reporting.write_report(out, "correspondence", markdown, {"": summary, "pairs": reporting.fmt_rows(rows, digits)},
+                           values={"not_measured": missing}, quick=a.quick, sep="\n\n")
 
 
 if __name__ == "__main__":

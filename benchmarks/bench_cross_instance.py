@@ -19,7 +19,12 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import measurement  # noqa: E402
+import mesh_sets  # noqa: E402
+import reporting  # noqa: E402
+from tritex.transfer.methods import METHODS  # noqa: E402
 
 PAIRS = {"spot": ["cow", "pig", "horse"], "blub": ["clownfish", "shark"]}
 FILES = {"spot": "demo:quadrupeds/spot.glb", "cow": "demo:quadrupeds/cow.glb", "pig": "demo:quadrupeds/pig.glb",
@@ -29,13 +34,13 @@ ROTATION = {"spot": (0.0, 180.0, 0.0)}
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "cross_instance")
+    p = benchenv.parser(__doc__, "cross_instance")
     p.add_argument("--steps", type=int, default=300, help="training steps of the network (default 300)")
     p.add_argument("--heads", nargs="+", default=["colour", "source_point"], choices=["colour", "source_point"],
                    help="the network's heads, one model and one row each (default both)")
-    p.add_argument("--sheets", default=str(common.REPO / "docs" / "cross_instance"), help="output folder of the PNGs")
+    p.add_argument("--sheets", default=str(benchenv.REPO / "docs" / "cross_instance"), help="output folder of the PNGs")
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
 
     import io
 
@@ -47,25 +52,28 @@ def main(argv=None):
     from tritex.geometry.stages import normalize_file, simplify_file
     from tritex.report.gallery import _label, _save_png, map_picture, turntable
     from tritex.model.train import TrainConfig, train
-    from tritex.transfer.apply import BakeSettings, SourceAsset, load_model, transfer_one
+    from tritex.config.settings import Bake
+    from tritex.transfer.source_asset import SourceAsset
+    from tritex.transfer.network_field import load_model
+    from tritex.transfer.apply import transfer_one
 
     steps = 20 if a.quick else a.steps
     work = Path(a.out) / "work" / "cross_instance"
     sheets = Path(a.sheets)
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
-    settings = BakeSettings.from_section(resolved["bake"])
+    settings = Bake(**resolved["bake"])
     size = 128 if a.quick else 192
 
-    prepared_key = common.cache_key({"faces": resolved["simplify"]["faces"], "features": repr(fcfg), "rotation": ROTATION},
-                                    common.PREPARE_MODULES)
-    model_key = common.cache_key({"steps": steps, "preset": "cpu", "prepared": prepared_key}, common.TRAIN_MODULES)
+    prepared_key = caches.cache_key({"faces": resolved["simplify"]["faces"], "features": repr(fcfg), "rotation": ROTATION},
+                                    caches.PREPARE_MODULES)
+    model_key = caches.cache_key({"steps": steps, "preset": "cpu", "prepared": prepared_key}, caches.TRAIN_MODULES)
 
     def prepare(name):
         d = work / name / prepared_key
         if not (d / "f.h5").exists():
             d.mkdir(parents=True, exist_ok=True)
-            normalize_file(common.mesh_file(FILES[name]), d / "n.glb", d / "n.json", ROTATION.get(name, (0.0, 0.0, 0.0)),
+            normalize_file(mesh_sets.mesh_file(FILES[name]), d / "n.glb", d / "n.json", ROTATION.get(name, (0.0, 0.0, 0.0)),
                            require_appearance=name in PAIRS)
             extract_to_file(simplify_file(d / "n.glb", d / "s.glb", resolved["simplify"]["faces"]), fcfg, d / "f.h5", name)
         return d / "n.glb", d / "f.h5", d / "n.json"
@@ -80,7 +88,7 @@ def main(argv=None):
             if not model_path.exists():
                 cfg = TrainConfig.from_sections(resolved)
                 cfg.steps, cfg.checkpoint_every = steps, steps
-                (_, seconds) = common.timed(train, src[0], [src[1]], [], model_path, cfg, resolved["model"] | {"head": head},
+                (_, seconds) = measurement.timed(train, src[0], [src[1]], [], model_path, cfg, resolved["model"] | {"head": head},
                                             src[2], "cpu", log=io.StringIO())
                 timings.append({"what": f"train {src_name} {head} head ({steps} steps)", "seconds": seconds})
             models[head] = load_model(model_path, "cpu")
@@ -90,9 +98,9 @@ def main(argv=None):
             rows = [_label(turntable(load_mesh(src[0]), size), f"source {src_name}")]
             for label, method, m in (*methods, ("nn", "nn", None), ("fmap", "fmap", None)):
                 out = work / "results" / f"{src_name}_{tgt_name}_{label.split(' ')[0]}{'_' + m.net.cfg.head if m else ''}.glb"
-                (_, seconds) = common.timed(transfer_one, m, tgt[0], tgt[1], None, out, method, settings,
-                                            resolved["transfer"]["palette"] if method == "network" else "none", source, "auto",
-                                            None, work / f"{src_name}_{tgt_name}.map.h5" if method == "fmap" else None)
+                (_, seconds) = measurement.timed(transfer_one, m, tgt[0], tgt[1], None, out, method, settings,
+                                            resolved["transfer"]["palette"] if METHODS[method].snaps else "none", source, "auto",
+                                            None, work / f"{src_name}_{tgt_name}.map.h5" if METHODS[method].needs_map else None)
                 timings.append({"what": f"{src_name} -> {tgt_name} {label}", "seconds": seconds})
                 rows.append(_label(turntable(load_mesh(out), size), label))
             picture = map_picture(src[0], tgt[0], src[1], tgt[1], work / f"{src_name}_{tgt_name}.map.h5",
@@ -102,9 +110,10 @@ def main(argv=None):
             rows.append(np.concatenate([picture[:, :width], pad], axis=1))
             _save_png(np.concatenate(rows, axis=0), sheets / f"{src_name}_{tgt_name}.png")
             print(f"sheet {src_name} -> {tgt_name}", flush=True)
-    markdown = "\n\n".join(["# Cross-instance contact sheets", f"Network: {steps} steps on the source alone, heads {', '.join(a.heads)}.",
-                            common.table(timings, digits={"seconds": 1}), "## Machine\n\n" + common.machine_markdown()])
-    common.write_report(a.out, "cross_instance", markdown, {"": common.fmt_rows(timings, {"seconds": 2})}, quick=a.quick)
+    markdown = ["# Cross-instance contact sheets", f"Network: {steps} steps on the source alone, heads {', '.join(a.heads)}.",
+                reporting.Table("timings", timings, digits={"seconds": 1}), "## Machine\n\n" + reporting.machine_markdown()]
+    reporting.write_report(a.out, "cross_instance", markdown, {"": reporting.fmt_rows(timings, {"seconds": 2})}, quick=a.quick,
+                           sep="\n\n")
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from tritex.runtime.snakemake_runner import snakemake_command, tool_env  # noqa: E402
+import reporting  # noqa: E402  (benchmarks/reporting.py, beside this script)
 
 MESH = REPO / "resources" / "demo" / "fish" / "clownfish.glb"
 
@@ -146,11 +147,12 @@ def main() -> None:
             if n == args.profile:
                 print(profile(work), file=sys.stderr, flush=True)
 
-    print(f"\nDAG build, {args.sources} sources, one category, preset cpu: dry runs (`snakemake -n`) and a cluster-mode start\n")
-    print("| targets | plan | jobs | wall (s) | peak RSS (MB) | ms per job |")
-    print("|---:|---|---:|---:|---:|---:|")
-    for n, label, jobs, wall, rss in rows:
-        print(f"| {n:,} | {label} | {jobs:,} | {wall:.1f} | {rss:,.0f} | {1000 * wall / max(jobs, 1):.2f} |")
+    table = [{"targets": f"{n:,}", "plan": label, "jobs": f"{jobs:,}", "wall (s)": f"{wall:.1f}", "peak RSS (MB)": f"{rss:,.0f}",
+              "ms per job": f"{1000 * wall / max(jobs, 1):.2f}"} for n, label, jobs, wall, rss in rows]
+    reporting.print_report("dag", [
+        f"\nDAG build, {args.sources} sources, one category, preset cpu: dry runs (`snakemake -n`) and a cluster-mode start\n",
+        reporting.Table("dag", table, right=["targets", "jobs", "wall (s)", "peak RSS (MB)", "ms per job"]),
+    ])
 
 
 if __name__ == "__main__":

@@ -16,11 +16,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import reporting  # noqa: E402
+import workflow_runs  # noqa: E402
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "demo")
+    p = benchenv.parser(__doc__, "demo")
     a = p.parse_args(argv)
     import yaml
 
@@ -28,23 +30,23 @@ def main(argv=None):
     work = out / "work" / "demo"
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
-    (work / "resources").symlink_to(common.REPO / "resources")
-    config = yaml.safe_load((common.REPO / "config.yaml").read_text())
+    (work / "resources").symlink_to(benchenv.REPO / "resources")
+    config = yaml.safe_load((benchenv.REPO / "config.yaml").read_text())
     if a.quick:
         config["train"] = dict(config.get("train") or {}, steps=20)
-    common.write_config(work, config)
-    wall = common.run_snakemake(work, [], cores=2)
-    jobs = common.job_benchmarks(work)
+    workflow_runs.write_config(work, config)
+    wall = workflow_runs.run_snakemake(work, [], cores=2)
+    jobs = workflow_runs.job_benchmarks(work)
     train = [j for j in jobs if j["rule"] == "train"]
     row = {"jobs": len(jobs), "wall_s": wall, "wall_min": wall / 60}
     train_rows = [{"source": Path(j["job"]).name, "train_s": j["s"], "max_rss_mb": j["max_rss_mb"]} for j in train]
     md = [
         f"## The demo, `snakemake --cores 2` from a fresh work folder ({'quick' if a.quick else 'full'})\n",
-        common.table([row], digits={"wall_s": 0, "wall_min": 1}),
-        common.table(train_rows, digits={"train_s": 0, "max_rss_mb": 0}),
+        reporting.Table("demo", [row], digits={"wall_s": 0, "wall_min": 1}),
+        reporting.Table("train", train_rows, digits={"train_s": 0, "max_rss_mb": 0}),
     ]
     values = {"jobs": len(jobs), "wall_s": wall, "train_s": {r["source"]: r["train_s"] for r in train_rows}}
-    common.write_report(out, "demo", "\n".join(md), {"": [row], "train": train_rows}, values=values, quick=a.quick)
+    reporting.write_report(out, "demo", md, {"": [row], "train": train_rows}, values=values, quick=a.quick)
 
 
 if __name__ == "__main__":

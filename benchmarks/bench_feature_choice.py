@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -26,10 +25,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from tritex.eval.deform import DEFORMATIONS, deformation_params, load_normalized, renormalize  # noqa: E402
-from tritex.eval.evaluate import markdown_table  # noqa: E402
 from tritex.features import FeatureConfig, extract_features  # noqa: E402
 from tritex.features.pca import fit_pca  # noqa: E402
 from tritex.render.images import albedo  # noqa: E402
+import reporting  # noqa: E402  (benchmarks/reporting.py, beside this script)
 
 MESHES = REPO / "resources" / "meshes"
 SOURCES = {
@@ -78,13 +77,12 @@ def main(argv=None):
                 rows.append({"mesh": name, "backend": "+".join(combo), "deformation": d, "corr_err": float(err),
                              "psnr": 10 * np.log10(1 / max(mse, 1e-10))})
             print(f"{name} {'+'.join(combo)}: {time.time() - t0:.1f} s", flush=True)
-    print(markdown_table(rows, list(rows[0])))
     summary = []
     for combo in COMBOS:
         sel = [r for r in rows if r["backend"] == "+".join(combo)]
         summary.append({"backend": "+".join(combo), "mean corr_err": float(np.mean([r["corr_err"] for r in sel])),
                         "mean psnr": float(np.mean([r["psnr"] for r in sel])), "cases": len(sel)})
-    print(markdown_table(summary, list(summary[0])))
+    reporting.print_report("feature_choice", [reporting.Table("pairs", rows), reporting.Table("summary", summary)])
 
 
 if __name__ == "__main__":

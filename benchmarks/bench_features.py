@@ -103,6 +103,7 @@ def main():
         backend, mesh_path, weights = a.case
         print(json.dumps(run_case(backend, mesh_path, weights if weights != "-" else "", a.threads)))
         return
+    import reporting  # benchmarks/reporting.py, beside this script (not in a case's own process, whose peak it measures)
 
     env = dict(os.environ, OMP_NUM_THREADS=str(a.threads), OPENBLAS_NUM_THREADS=str(a.threads),
                MKL_NUM_THREADS=str(a.threads), PYOPENGL_PLATFORM=os.environ.get("PYOPENGL_PLATFORM", "osmesa"))
@@ -126,12 +127,14 @@ def main():
                 rows.append((backend, verts, result))
                 print(f"# {backend} {verts}: {result['seconds']:.2f} s", file=sys.stderr, flush=True)
 
-    print(f"\nFeature extraction, {a.threads} thread(s), {os.cpu_count()} CPU cores visible, FeatureConfig defaults\n")
-    print("| backend | vertices | D | time (s) | peak RSS (MB) | extra over baseline (MB) |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for backend, verts, r in rows:
-        name = "dino (tiny random ViT)" if backend == "dino" else backend
-        print(f"| {name} | {verts} | {r['dims']} | {r['seconds']:.2f} | {r['peak_mb']:.0f} | {r['extra_mb']:.0f} |")
+    table = [{"backend": "dino (tiny random ViT)" if backend == "dino" else backend, "vertices": verts, "D": r["dims"],
+              "time (s)": f"{r['seconds']:.2f}", "peak RSS (MB)": f"{r['peak_mb']:.0f}", "extra over baseline (MB)": f"{r['extra_mb']:.0f}"}
+             for backend, verts, r in rows]
+    columns = list(table[0])
+    reporting.print_report("features", [
+        f"\nFeature extraction, {a.threads} thread(s), {os.cpu_count()} CPU cores visible, FeatureConfig defaults\n",
+        reporting.Table("features", table, columns, right=columns[1:]),
+    ])
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Speed of the correspondence transfer (fmap) against nn, per target, from 5k to 80k faces.
 
 Source: Blub (fish/blub.glb), prepared once like the workflow prepares a source. Targets: Blub
-as bare geometry at 5k, 20k and 80k faces (`common.at_face_count`: subdivided, then decimated),
+as bare geometry at 5k, 20k and 80k faces (`mesh_sets.at_face_count`: subdivided, then decimated),
 bent, in its original frame, so the map has real work to do. Per size and method, in process,
 each stage timed: normalize, simplify (to the preset's 10k faces), features (geometric, with the
 Laplacian spectrum), correspondence (fmap, and nn for its automatic alignment), colour field and
@@ -19,14 +19,19 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import measurement  # noqa: E402
+import mesh_sets  # noqa: E402
+import reporting  # noqa: E402
+from tritex.transfer.methods import METHODS  # noqa: E402
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "fmap_speed")
+    p = benchenv.parser(__doc__, "fmap_speed")
     p.add_argument("--sizes", type=int, nargs="+", help="target face counts (default 5000 20000 80000)")
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
 
     from tritex.transfer.bake import export_glb
     from tritex.config.loading import resolve
@@ -35,31 +40,36 @@ def main(argv=None):
     from tritex.features.store import read_features
     from tritex.geometry.mesh_io import load_mesh, save_glb
     from tritex.geometry.stages import normalize_file, simplify_file
-    from tritex.transfer.apply import (BakeSettings, SourceAsset, aligned_target, bake, colour_field, correspondence,
-                                 in_source_frame, prepare_raw, read_frame)
+    from tritex.config.settings import Bake
+    from tritex.transfer.source_asset import SourceAsset
+    from tritex.transfer.align import aligned_target, in_source_frame
+    from tritex.transfer.bake import bake
+    from tritex.transfer.apply import colour_field, prepare_raw
+    from tritex.transfer.fmap_field import correspondence
+    from tritex.geometry.stages import read_frame
 
     sizes = a.sizes or ([2000, 5000] if a.quick else [5000, 20000, 80000])
     out = Path(a.out)
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
     budget = resolved["simplify"]["faces"]
-    key = common.cache_key({"faces": budget, "features": repr(fcfg)}, ["tritex.transfer.apply", "tritex.eval.deform", "benchmarks/common.py"])
+    key = caches.cache_key({"faces": budget, "features": repr(fcfg)}, ["tritex.transfer.apply", "tritex.eval.deform", "benchmarks/mesh_sets.py"])
     work = out / "work" / "fmap_speed" / key
     work.mkdir(parents=True, exist_ok=True)
-    settings = BakeSettings.from_section(resolved["bake"])
-    source_files = prepare_raw(common.mesh_file("fish/blub.glb"), work, budget, fcfg) if not (work / "features.h5").exists() \
+    settings = Bake(**resolved["bake"])
+    source_files = prepare_raw(mesh_sets.mesh_file("fish/blub.glb"), work, budget, fcfg) if not (work / "features.h5").exists() \
         else (work / "normalized.glb", work / "features.h5", work / "frame.json")
     source = SourceAsset.load(source_files[0], source_files[1])
-    bent = bend(load_normalized(common.mesh_file("fish/blub.glb")))
+    bent = bend(load_normalized(mesh_sets.mesh_file("fish/blub.glb")))
     rows = []
     for faces in sizes:
         raw = work / f"target_{faces}.glb"
         if not raw.exists():
-            save_glb(common.at_face_count(bent, faces), raw)
+            save_glb(mesh_sets.at_face_count(bent, faces), raw)
         for method in ("fmap", "nn"):
             d = work / f"{method}_{faces}"
             d.mkdir(exist_ok=True)
-            stages = common.Stages()
+            stages = measurement.Stages()
             with stages("normalize"):
                 normalize_file(raw, d / "n.glb", d / "n.json")
             with stages("simplify"):
@@ -70,7 +80,7 @@ def main(argv=None):
                 target = read_features(d / "f.h5")
                 dense = correspondence(source.features, target)
             transform = None
-            if method == "nn":
+            if METHODS[method].aligns:
                 with stages("align (features again)"):
                     target, transform = aligned_target(target, dense, fcfg)
             with stages("field + bake + export"):
@@ -88,13 +98,13 @@ def main(argv=None):
     for r in rows:
         r.setdefault("align (features again)", 0.0)
     digits = {c: 2 for c in columns[2:-1]} | {"peak_rss_mb": 0}
-    markdown = "\n\n".join([
+    markdown = [
         "# fmap and nn speed per target",
         "Source Blub, prepared beforehand; targets: bent Blub at each face count; seconds per stage, in process.",
-        common.table(rows, columns, digits),
-        "## Machine\n\n" + common.machine_markdown(),
-    ])
-    common.write_report(out, "fmap_speed", markdown, {"": common.fmt_rows(rows, digits)}, quick=a.quick)
+        reporting.Table("stages", rows, columns, digits),
+        "## Machine\n\n" + reporting.machine_markdown(),
+    ]
+    reporting.write_report(out, "fmap_speed", markdown, {"": reporting.fmt_rows(rows, digits)}, quick=a.quick, sep="\n\n")
 
 
 if __name__ == "__main__":

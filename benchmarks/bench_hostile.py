@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_hostile.py [--instances 100000] [--side 8192] [--zip-gb 3]
 Each file is run as the tritex (or Snakemake) command a user would run on it, with the default
-limits, in a fresh interpreter (`common.measure_command`: wall seconds with interpreter start and
+limits, in a fresh interpreter (`measurement.measure_command`: wall seconds with interpreter start and
 imports, and the process's peak RSS), and must be refused (exit 2, no output written). The goal
 (issues 12 and 21): refused in under 5 s at under 500 MB; the `goal` column says whether it was.
   - "8 images, one PNG": 8 materials whose images all name one side x side PNG beside the GLB
@@ -40,7 +40,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import measurement  # noqa: E402
+import reporting  # noqa: E402
 
 
 def write_glb(path: Path, header: dict, binary: bytes) -> Path:
@@ -219,7 +221,7 @@ def hostile_cases(folder: Path, a) -> dict:
     normalize = lambda src: ("tritex.cli", ["normalize", src, out / "out.glb", "--transform", out / "out.json"])  # noqa: E731
     transfer = lambda ckpt: ("tritex.cli", ["transfer", ckpt, box, out / "out.glb"])  # noqa: E731
     triplane = lambda h5: ("tritex.cli", ["triplane", h5, out / "out.h5"])  # noqa: E731
-    snakemake = lambda cfg: ("snakemake.cli", ["--snakefile", common.REPO / "Snakefile", "--directory", cfg.parent,  # noqa: E731
+    snakemake = lambda cfg: ("snakemake.cli", ["--snakefile", benchenv.REPO / "Snakefile", "--directory", cfg.parent,  # noqa: E731
                                                "--configfile", cfg, "-n", "--cores", "1"])
     fmap_run = lambda src: ("tritex.cli", ["run", "--source", box, "--target", src, "--out", out / "run", "--method", "fmap"])  # noqa: E731
     secret = folder / "secret.txt"
@@ -277,7 +279,7 @@ def main() -> None:
         (folder / "out").mkdir()
         for name, (src, module, argv) in hostile_cases(folder, a).items():
             before, size = src.read_bytes(), size_kb(src)
-            m = common.measure_command(module, argv, threads=a.threads, check=False)
+            m = measurement.measure_command(module, argv, threads=a.threads, check=False)
             written = list((folder / "out").iterdir())
             if m["rc"] not in (1, 2) or written or src.read_bytes() != before:
                 sys.exit(f"{name}: expected a refusal (no output, input untouched), got exit {m['rc']}, wrote {written}:\n"
@@ -288,11 +290,11 @@ def main() -> None:
         if a.within:
             src = many_instances(folder, a.within)
             argv = ["normalize", str(src), str(folder / "out.glb"), "--transform", str(folder / "out.json")]
-            m = common.measure_command("tritex.cli", argv, threads=a.threads)
+            m = measurement.measure_command("tritex.cli", argv, threads=a.threads)
             rows.append({"file": f"{a.within:,} instances of a 12-face box (under the caps)", "size_kb": src.stat().st_size / 1024,
                          "seconds": m["seconds"], "peak_rss_mb": m["peak_rss_mb"], "goal": "",
                          "outcome": f"loaded, {(folder / 'out.glb').stat().st_size / 2**20:.0f} MB GLB written"})
-    print(common.markdown_table(rows, list(rows[0])))
+    reporting.print_report("hostile", [reporting.Table("files", rows)])
 
 
 if __name__ == "__main__":

@@ -35,19 +35,22 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import reporting  # noqa: E402
+from tritex.runtime.atomic import write_bytes_atomic  # noqa: E402
 
 METHODS = ("fmap", "spectral map", "nn", "nearest point", "nn aligned")
 DEFAULT_METHODS = METHODS[:4]
 GOALS = {"pck10": 0.9}
-PAIR_MODULES = common.PREPARE_MODULES + ["tritex.transfer.apply", "tritex.transfer.correspond", "tritex.transfer.register", "tritex.geometry.pieces",
+PAIR_MODULES = caches.PREPARE_MODULES + ["tritex.transfer.apply", "tritex.transfer.correspond", "tritex.transfer.register", "tritex.transfer.pieces",
                                          "tritex.eval.probe"]
 
 
 def load_collection() -> dict[str, dict]:
     import yaml
 
-    return yaml.safe_load((common.MESHES / "keypoints.yaml").read_text())
+    return yaml.safe_load((benchenv.MESHES / "keypoints.yaml").read_text())
 
 
 def prepare(name: str, entry: dict, work: Path, faces: int, fcfg) -> tuple[Path, Path, Path]:
@@ -55,12 +58,12 @@ def prepare(name: str, entry: dict, work: Path, faces: int, fcfg) -> tuple[Path,
     from tritex.features import extract_to_file
     from tritex.geometry.stages import normalize_file, simplify_file
 
-    folder = work / name / common.cache_key({"file": entry["file"], "rotate_y": entry["rotate_y"], "faces": faces,
-                                             "features": repr(fcfg)}, common.PREPARE_MODULES)
+    folder = work / name / caches.cache_key({"file": entry["file"], "rotate_y": entry["rotate_y"], "faces": faces,
+                                             "features": repr(fcfg)}, caches.PREPARE_MODULES)
     done = (folder / "n.glb", folder / "f.h5", folder / "n.json")
     if not all(p.exists() for p in done):
         folder.mkdir(parents=True, exist_ok=True)
-        normalize_file(common.MESHES / entry["file"], done[0], done[2], (0.0, float(entry["rotate_y"]), 0.0))
+        normalize_file(benchenv.MESHES / entry["file"], done[0], done[2], (0.0, float(entry["rotate_y"]), 0.0))
         extract_to_file(simplify_file(done[0], folder / "s.glb", faces), fcfg, done[1], name)
     return done
 
@@ -89,18 +92,18 @@ def decoded_keypoints(method: str, source, target_features, dense, keypoints: di
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "keypoints")
+    p = benchenv.parser(__doc__, "keypoints")
     p.add_argument("--categories", nargs="+", help="only these categories (default: all)")
     p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=METHODS)
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
 
     from tritex.config.loading import resolve
     from tritex.features import FeatureConfig
     from tritex.features.store import read_features
     from tritex.geometry.mesh_io import load_mesh
     from tritex.eval.probe import position_coded
-    from tritex.transfer.apply import SourceAsset
+    from tritex.transfer.source_asset import SourceAsset
 
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
@@ -133,20 +136,19 @@ def main(argv=None):
     rows += routed
     methods = [*a.methods, *([COMPOSED] if routed else [])]
     summary = summarise(rows, methods)
-    md = "## Cross-instance keypoints\n\n" + common.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3})
-    md += "\n\n### Pairs\n\n" + common.table(rows, digits={"pck5": 2, "pck10": 2, "mean error": 3, "torn": 3, "residual": 4})
-    md += "\n\n" + common.machine_markdown() + "\n"
+    # the report rounds; the results file keeps both tables at four significant digits
+    md = ["## Cross-instance keypoints\n\n", reporting.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3}),
+          "\n\n### Pairs\n\n", reporting.table(rows, digits={"pck5": 2, "pck10": 2, "mean error": 3, "torn": 3, "residual": 4}),
+          "\n\n", reporting.machine_markdown(), "\n"]
     values = {"oracle_path_pck10": oracle, "seconds": seconds, "pairs": len(rows) // max(len(methods), 1),
               "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"}}
-    common.write_report(a.out, "keypoints", md, {"keypoints_pairs": rows}, quick=a.quick)
-    common.write_results("keypoints", values=values, quick=a.quick, out_dir=a.out,
-                         extra_tables={"summary": summary, "pairs": rows})
-    print(md)
+    reporting.write_report(a.out, "keypoints", md, {"keypoints_pairs": rows}, values=values, quick=a.quick, sep="",
+                           stored=[reporting.Table("summary", summary), reporting.Table("pairs", rows)])
 
 
 def pair_folder(work: Path, s: str, t: str, entries: dict, methods) -> Path:
     """Where one pair's rows and map are cached, keyed by the code that makes them."""
-    return work / "pairs" / common.cache_key({"source": s, "target": t, "methods": list(methods),
+    return work / "pairs" / caches.cache_key({"source": s, "target": t, "methods": list(methods),
                                               "entries": [entries[s], entries[t]]}, PAIR_MODULES)
 
 
@@ -158,7 +160,7 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
 
     from tritex.transfer.correspond import write_map
     from tritex.eval.probe import keypoint_scores
-    from tritex.transfer.apply import correspondence
+    from tritex.transfer.fmap_field import correspondence
 
     pair_rows, pair_seconds = [], {}
     start = time.perf_counter()
@@ -184,7 +186,7 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
     cached.mkdir(parents=True, exist_ok=True)
     write_map(cached / "map.h5", dense)
     pair = {"rows": pair_rows, "seconds": pair_seconds, "found": {k: [float(x) for x in v] for k, v in decoded_fmap.items()}}
-    common.write_bytes_atomic(cached / "rows.json", json.dumps(pair).encode())
+    write_bytes_atomic(cached / "rows.json", json.dumps(pair).encode())
     return pair
 
 
@@ -214,7 +216,8 @@ def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual
     import numpy as np
 
     from tritex.eval.probe import decoded, keypoint_scores
-    from tritex.transfer.apply import load_dense_map, target_field
+    from tritex.transfer.fmap_field import load_dense_map
+    from tritex.transfer.apply import target_field
 
     if "fmap" not in methods:
         return [], None

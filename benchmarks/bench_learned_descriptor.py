@@ -27,7 +27,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_keypoints  # noqa: E402
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import reporting  # noqa: E402
 
 SETTINGS = {"k_loss": 30, "k_diffusion": 64, "hidden": 64, "blocks": 4, "out": 128, "lr": 1e-3, "lap_weight": 1e-3,
             "mask_weight": 100.0, "seed": 0}
@@ -155,11 +157,11 @@ def learned_descriptors(net, names, inputs, ops) -> dict:
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "learned_descriptor")
+    p = benchenv.parser(__doc__, "learned_descriptor")
     p.add_argument("--categories", nargs="+", default=["fish"], help="categories of resources/meshes/keypoints.yaml")
     p.add_argument("--minutes", type=float, default=8.0, help="training time per category (the budget is 15)")
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
 
     import contextlib
     import io
@@ -170,7 +172,7 @@ def main(argv=None):
     from tritex.features.store import read_features
     from tritex.geometry.mesh_io import load_mesh
     from tritex.eval.probe import keypoint_scores, position_coded
-    from tritex.transfer.apply import SourceAsset
+    from tritex.transfer.source_asset import SourceAsset
 
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
@@ -186,9 +188,9 @@ def main(argv=None):
         features = {n: read_features(files[1]) for n, files in prepared.items()}
         probes = {n: SourceAsset(position_coded(load_mesh(files[0])), features[n], str(files[1])) for n, files in prepared.items()}
         inputs = category_inputs(features)
-        cache = Path(a.out) / "work" / "learned" / category / common.cache_key(
+        cache = Path(a.out) / "work" / "learned" / category / caches.cache_key(
             {"meshes": [entries[n] for n in names], "settings": SETTINGS, "minutes": minutes},
-            common.PREPARE_MODULES + ["tritex.transfer.correspond"]) / "net.pt"
+            caches.PREPARE_MODULES + ["tritex.transfer.correspond"]) / "net.pt"
         print(f"{category}: training on {len(names)} meshes for {minutes} min", flush=True)
         start = time.perf_counter()
         ops = {n: operators(features[n].spectral, SETTINGS["k_diffusion"]) for n in names}  # for training and for use
@@ -217,16 +219,15 @@ def main(argv=None):
     methods = [f"{m} ({label})" for m in METHODS for label in ("axiomatic", "learned")]
     summary = bench_keypoints.summarise(rows, methods)
     training = [{"category": c, **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items()}} for c, s in trained.items()]
-    md = "## A learned descriptor per category\n\n" + common.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3})
-    md += "\n\n### Training\n\n" + common.table(training)
-    md += "\n\n### Pairs\n\n" + common.table(rows, digits={"pck5": 2, "pck10": 2, "mean error": 3})
-    md += "\n\n" + common.machine_markdown() + "\n"
+    # the report rounds; the results file keeps summary and pairs at four significant digits
+    md = ["## A learned descriptor per category\n\n", reporting.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3}),
+          "\n\n### Training\n\n", reporting.Table("training", training),
+          "\n\n### Pairs\n\n", reporting.table(rows, digits={"pck5": 2, "pck10": 2, "mean error": 3}),
+          "\n\n", reporting.machine_markdown(), "\n"]
     values = {"settings": SETTINGS, "training": trained,
               "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"}}
-    common.write_report(a.out, "learned_descriptor", md, {"learned_descriptor_pairs": rows}, quick=a.quick)
-    common.write_results("learned_descriptor", values=values, quick=a.quick, out_dir=a.out,
-                         extra_tables={"summary": summary, "training": training, "pairs": rows})
-    print(md)
+    reporting.write_report(a.out, "learned_descriptor", md, {"learned_descriptor_pairs": rows}, values=values, quick=a.quick,
+                           sep="", stored=[reporting.Table("summary", summary), reporting.Table("pairs", rows)])
     print(json.dumps(trained))
 
 

@@ -16,10 +16,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import common  # noqa: E402  (benchmarks/common.py, beside this script)
+import measurement  # noqa: E402  (benchmarks/measurement.py, beside this script; puts the repository on sys.path)
+import reporting  # noqa: E402
 from tritex.model import triplane as tp
 from tritex.geometry.mesh_io import load_mesh
-from tritex.model.network import TriTexNet, cpu_model_config, param_groups
+from tritex.config.settings import CPU
+from tritex.model.network import ModelConfig, TriTexNet, param_groups
 
 MESHES = Path(__file__).resolve().parents[1] / "resources" / "meshes"
 FEATURE_DIMS = 16
@@ -48,10 +50,10 @@ def random_transform(rng):
 
 def median_time(fn, repeats):
     """Median seconds of `repeats` calls after one warm-up call."""
-    return common.median_time(fn, repeats)[0]
+    return measurement.median_time(fn, repeats)[0]
 
 
-def bench_projection(repeats):
+def bench_projection(repeats) -> list:
     cases = [
         ("blub", MESHES / "fish/blub.glb", 0),
         ("spot x4", MESHES / "quadrupeds/spot_cow.glb", 1),
@@ -79,17 +81,16 @@ def bench_projection(repeats):
             moved = median_time(lambda: tp.project(v, f, feats, R, caster=caster, transform=next(it)), repeats)
             fresh = median_time(rebuild, repeats)
             rows.append((name, len(f), R, build, static, moved, fresh))
-    print(f"### project(), D = {FEATURE_DIMS} (out channels {2 * FEATURE_DIMS + 16}), median of {repeats}\n")
-    print("| mesh | faces | R | BVH build ms | static ms | transform ms | rebuild ms |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for name, faces, R, build, static, moved, fresh in rows:
-        ms = " | ".join(f"{t * 1e3:.1f}" for t in (build, static, moved, fresh))
-        print(f"| {name} | {faces} | {R} | {ms} |")
+    labels = ("BVH build ms", "static ms", "transform ms", "rebuild ms")
+    table = [{"mesh": name, "faces": faces, "R": R, **{k: f"{t * 1e3:.1f}" for k, t in zip(labels, times)}}
+             for name, faces, R, *times in rows]
+    return [f"### project(), D = {FEATURE_DIMS} (out channels {2 * FEATURE_DIMS + 16}), median of {repeats}\n",
+            reporting.Table("projection", table, right=["faces", "R", *labels])]
 
 
-def bench_model(repeats, points=20000):
+def bench_model(repeats, points=20000) -> list:
     torch.manual_seed(0)
-    cfg = cpu_model_config(2 * FEATURE_DIMS + 16)
+    cfg = ModelConfig.from_section(CPU.model, 2 * FEATURE_DIMS + 16)
     net = TriTexNet(cfg)
     opt = torch.optim.Adam(param_groups(net))
     x = torch.randn(3, cfg.in_channels, 64, 64)
@@ -114,11 +115,10 @@ def bench_model(repeats, points=20000):
     fb = median_time(forward_backward, repeats)
     full = median_time(step, repeats)
     n_params = sum(p.numel() for p in net.parameters())
-    print(f"\n### cpu_model_config, R = 64, Cin = {cfg.in_channels}, {n_params} parameters, "
-          f"{torch.get_num_threads()} threads, {points} query points, median of {repeats}\n")
-    print("| forward (no grad) ms | fwd+bwd ms | fwd+bwd+Adam ms |")
-    print("|---:|---:|---:|")
-    print(f"| {fwd * 1e3:.0f} | {fb * 1e3:.0f} | {full * 1e3:.0f} |")
+    row = {"forward (no grad) ms": f"{fwd * 1e3:.0f}", "fwd+bwd ms": f"{fb * 1e3:.0f}", "fwd+bwd+Adam ms": f"{full * 1e3:.0f}"}
+    return [f"### the cpu preset's network, R = 64, Cin = {cfg.in_channels}, {n_params} parameters, "
+            f"{torch.get_num_threads()} threads, {points} query points, median of {repeats}\n",
+            reporting.Table("model_step", [row], right=list(row))]
 
 
 def main():
@@ -127,8 +127,7 @@ def main():
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    bench_projection(args.repeats)
-    bench_model(args.repeats)
+    reporting.print_report("projection", [*bench_projection(args.repeats), *bench_model(args.repeats)])
 
 
 if __name__ == "__main__":

@@ -35,7 +35,11 @@ sys.path.insert(0, str(REPO))
 from tritex.eval.deform import make_benchmark  # noqa: E402
 from tritex.eval.evaluate import evaluate_pair, markdown_table  # noqa: E402
 from tritex.runtime.snakemake_runner import snakemake_command, tool_env  # noqa: E402
-from tritex.transfer.apply import BakeSettings, SourceAsset, load_model, transfer_one  # noqa: E402
+from tritex.config.settings import Bake  # noqa: E402
+from tritex.transfer.source_asset import SourceAsset  # noqa: E402
+from tritex.transfer.network_field import load_model  # noqa: E402
+from tritex.transfer.apply import transfer_one  # noqa: E402
+from tritex.transfer.methods import METHODS  # noqa: E402
 
 MESHES = REPO / "resources" / "meshes"
 SOURCES = {
@@ -99,8 +103,8 @@ def bench_source(name: str, out: Path, steps: int | None, head: str = "colour", 
         for label, method, palette in scorings:
             glb = work / label / f"{t}.glb"
             # the source-point head copies the full-resolution source's texels, as in the workflow; fmap needs no model
-            transfer_one(None if method == "fmap" else model, *prepared, glb, method, BakeSettings(), palette,
-                         source if method in ("network", "fmap") else None)
+            transfer_one(model if METHODS[method].needs_model or METHODS[method].reference_stands_in else None, *prepared, glb, method, Bake(),
+                         palette, source if METHODS[method].needs_source or METHODS[method].needs_model else None, align="none")
             scored[label] = evaluate_pair(work / "results" / "normalized" / f"{name}.glb", glb,
                                           work / "results" / "normalized" / f"{t}.json", gt.get(t, str(src)))
         nn, raw = scored["nn"], scored["raw"]
@@ -170,7 +174,7 @@ def write_results(rows: list[dict], reduced: bool = False, out: Path | None = No
     row per target, the goal each misses; fmap's columns when it was scored) and each source's training
     time and peak memory."""
     sys.path.insert(0, str(REPO / "benchmarks"))
-    import common
+    import reporting
 
     def goal(r):
         if r["target"] == "self":
@@ -189,7 +193,7 @@ def write_results(rows: list[dict], reduced: bool = False, out: Path | None = No
               "goal met": goal(r)} for r in rows]
     train = {r["source"]: {"s": r["train_s"], "rss_gb": r["train_rss_mb"] / 1024} for r in rows}
     name = "quality" if head == "colour" else f"quality_{head}"
-    common.write_results(name, markdown_table(table, list(table[0])), {"train": train}, quick=reduced, out_dir=out)
+    reporting.write_results(name, [reporting.Table("pairs", table)], {"train": train}, quick=reduced, out_dir=out)
 
 
 if __name__ == "__main__":

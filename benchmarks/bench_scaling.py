@@ -8,7 +8,7 @@ network field (xatlas on the full-resolution mesh), and the whole chain end to e
 (`tritex.transfer.apply.transfer_raw`).
 
 Number of assets: one source (fish3, quaternius_fish3.glb) and batches of 1, 10 and 100
-distinct targets (deformed demo/shared fish, `common.distinct_variants`), each batch its own
+distinct targets (deformed demo/shared fish, `mesh_sets.distinct_variants`), each batch its own
 config in one work folder, so the model is trained once, before any timing, and never again.
 Per batch: the dry-run DAG time (`snakemake -n` for the batch's transfer outputs) and the full
 run's wall time (normalize, simplify, features, transfer per target; `--cores 2`), its wall time
@@ -31,7 +31,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import measurement  # noqa: E402
+import mesh_sets  # noqa: E402
+import plots  # noqa: E402
+import reporting  # noqa: E402
+import workflow_runs  # noqa: E402
+from tritex.geometry.mesh_io import load_mesh, save_glb  # noqa: E402
 
 FISH_BASES = {
     "clownfish": "demo:fish/clownfish.glb",
@@ -51,26 +58,29 @@ def bench_sizes(work: Path, sizes: list[int], model_path: Path) -> list[dict]:
     from tritex.features import extract_features
     from tritex.geometry.mesh_io import load_mesh
     from tritex.geometry.stages import normalize_file, simplify_file
-    from tritex.transfer.apply import BakeSettings, bake, feature_config_from_model, load_model, network_field, transfer_raw
+    from tritex.config.settings import Bake
+    from tritex.transfer.bake import bake
+    from tritex.transfer.network_field import feature_config_from_model, load_model, network_field
+    from tritex.transfer.apply import transfer_raw
     from tritex.features.store import FeatureFile
     from tritex.model.triplane import project
 
     model = load_model(model_path, "cpu")
     fcfg = feature_config_from_model(model, "cpu")
     budget = resolve({"preset": "cpu"})["simplify"]["faces"]
-    blub = common.load_mesh(common.mesh_file("fish/blub.glb"))
+    blub = load_mesh(mesh_sets.mesh_file("fish/blub.glb"))
     raws = {}
     for n in sizes:
-        raws[n] = work / f"size_{n}" / common.cache_key({"mesh": "fish/blub.glb", "faces": n}, ["tritex.geometry.stages", "benchmarks/common.py"]) / "raw.glb"
+        raws[n] = work / f"size_{n}" / caches.cache_key({"mesh": "fish/blub.glb", "faces": n}, ["tritex.geometry.stages", "benchmarks/mesh_sets.py"]) / "raw.glb"
         raws[n].parent.mkdir(parents=True, exist_ok=True)
         if not raws[n].exists():
-            common.save_glb(common.at_face_count(blub, n), raws[n])
+            save_glb(mesh_sets.at_face_count(blub, n), raws[n])
     # one untimed pass first, so lazy imports and first-call set-up land in no figure
-    transfer_raw(model, raws[sizes[0]], work / "warmup.glb", "network", BakeSettings(size=512))
+    transfer_raw(model, raws[sizes[0]], work / "warmup.glb", "network", Bake(size=512), palette="none", align="none")
     rows = []
     for n in sizes:
         d, raw = raws[n].parent, raws[n]
-        st = common.Stages()
+        st = measurement.Stages()
         with st("normalize"):
             normalize_file(raw, d / "n.glb", d / "n.json")
         with st("simplify"):
@@ -83,9 +93,9 @@ def bench_sizes(work: Path, sizes: list[int], model_path: Path) -> list[dict]:
         mesh = load_mesh(d / "n.glb")
         ff = FeatureFile(feats, simplified.vertices.astype(np.float32), simplified.faces.astype(np.int32), {})
         with st("bake 512^2 (field + atlas + texels)"):
-            bake(mesh, network_field(model, ff), BakeSettings(size=512))
+            bake(mesh, network_field(model, ff), Bake(size=512))
         with st("end to end"):
-            transfer_raw(model, raw, d / "out.glb", "network", BakeSettings(size=512))
+            transfer_raw(model, raw, d / "out.glb", "network", Bake(size=512), palette="none", align="none")
         row = {"faces": len(mesh.faces), "vertices": len(mesh.vertices), "feature_faces": len(simplified.faces)}
         for r in st.rows:
             row[r["stage"] + " s"] = r["seconds"]
@@ -107,37 +117,37 @@ def forget_targets(work: Path, source: str, targets: list[str]) -> None:
 
 def bench_assets(work: Path, counts: list[int], max_assets: int, quick: bool) -> tuple[list[dict], list[dict]]:
     total = sum(counts)
-    bases = {k: common.load_mesh(common.mesh_file(v)) for k, v in FISH_BASES.items()}
-    variants = common.distinct_variants(bases, total, seed=0)
-    paths = common.save_meshes(variants, work / "targets")
+    bases = {k: load_mesh(mesh_sets.mesh_file(v)) for k, v in FISH_BASES.items()}
+    variants = mesh_sets.distinct_variants(bases, total, seed=0)
+    paths = mesh_sets.save_meshes(variants, work / "targets")
     names = [name for name, _ in variants]
     src_name, src_rel = SOURCE
 
     def config(targets):
         return {"preset": "cpu",
-                "categories": {"fish": {"sources": {src_name: str(common.mesh_file(src_rel))},
+                "categories": {"fish": {"sources": {src_name: str(mesh_sets.mesh_file(src_rel))},
                                         "targets": {t: paths[t] for t in targets}}},
                 "augment": {"count": 1}, "train": {"steps": 3 if quick else 20, "view_bank": 12}}
 
     model = f"results/models/fish/{src_name}.pt"
-    common.write_config(work, config(names[:1]))
-    common.run_snakemake(work, [model])  # trained once here, excluded from every figure below
+    workflow_runs.write_config(work, config(names[:1]))
+    workflow_runs.run_snakemake(work, [model])  # trained once here, excluded from every figure below
     rows, rules = [], []
     start = 0
     for n in counts:
         batch = names[start:start + n]
         start += n
-        common.write_config(work, config(batch))
+        workflow_runs.write_config(work, config(batch))
         outputs = [f"results/transfer/fish/{src_name}/{t}.glb" for t in batch]
-        dag = common.run_snakemake(work, outputs, dry_run=True)
+        dag = workflow_runs.run_snakemake(work, outputs, dry_run=True)
         row = {"targets": n, "dry_run_s": dag, "wall_s": float("nan"), "wall_per_target_s": float("nan"),
                "job_sum_s": float("nan")}
         if n <= max_assets:
             forget_targets(work, src_name, batch)
-            wall = common.run_snakemake(work, outputs)
-            jobs = common.job_benchmarks(work, TRANSFER_RULES, match=lambda rel, b=set(batch): Path(rel).stem in b)
+            wall = workflow_runs.run_snakemake(work, outputs)
+            jobs = workflow_runs.job_benchmarks(work, TRANSFER_RULES, match=lambda rel, b=set(batch): Path(rel).stem in b)
             row.update(wall_s=wall, wall_per_target_s=wall / n, job_sum_s=sum(j["s"] for j in jobs))
-            for r in common.rule_summary(jobs):
+            for r in workflow_runs.rule_summary(jobs):
                 rules.append({"targets": n, **r})
         rows.append(row)
         print(f"# {n} targets: dry run {dag:.1f} s, wall {row['wall_s']:.1f} s", file=sys.stderr, flush=True)
@@ -145,7 +155,7 @@ def bench_assets(work: Path, counts: list[int], max_assets: int, quick: bool) ->
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "scaling")
+    p = benchenv.parser(__doc__, "scaling")
     p.add_argument("--sizes", type=int, nargs="+", help="face counts (default 5000 20000 80000; quick 2000 5000)")
     p.add_argument("--counts", type=int, nargs="+", help="asset batch sizes (default 1 10 100; quick 1 2)")
     p.add_argument("--max-assets", type=int, default=100, help="batches above this get the dry run only")
@@ -153,7 +163,7 @@ def main(argv=None):
     p.add_argument("--skip-sizes", action="store_true")
     p.add_argument("--skip-assets", action="store_true")
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
     out = Path(a.out)
     work = out / "work" / "scaling"
     work.mkdir(parents=True, exist_ok=True)
@@ -162,11 +172,11 @@ def main(argv=None):
     md = [f"## Scaling ({'quick' if a.quick else 'full'}, {a.threads} threads)\n"]
     csvs = {}
     if not a.skip_sizes:
-        model_path = Path(a.model) if a.model else common.shared_tiny_model(out, a.quick)
+        model_path = Path(a.model) if a.model else caches.shared_tiny_model(out, a.quick)
         size_rows = bench_sizes(work, sizes, model_path)
-        md += ["### Per target against mesh size (Blub remeshed; in process, tiny model)\n", common.table(size_rows, digits={"peak_rss_mb": 0} | {k: 3 for k in size_rows[0] if k.endswith(" s")})]
+        md += ["### Per target against mesh size (Blub remeshed; in process, tiny model)\n", reporting.Table("sizes", size_rows, digits={"peak_rss_mb": 0} | {k: 3 for k in size_rows[0] if k.endswith(" s")})]
         stage_cols = [k for k in size_rows[0] if k.endswith(" s")]
-        common.plot_lines(out / "scaling_size.png", [r["faces"] for r in size_rows],
+        plots.plot_lines(out / "scaling_size.png", [r["faces"] for r in size_rows],
                           {k[:-2]: [r[k] for r in size_rows] for k in stage_cols},
                           "target faces", "seconds", "Per-target time against mesh size", logx=True)
         md.append("![time against mesh size](scaling_size.png)\n")
@@ -174,10 +184,10 @@ def main(argv=None):
     if not a.skip_assets:
         asset_rows, rule_rows = bench_assets(work, counts, a.max_assets, a.quick)
         md += ["### Workflow against the number of targets (one source, model trained beforehand)\n",
-               common.table(asset_rows, digits={k: 1 for k in asset_rows[0] if k.endswith("_s")}),
-               "Per rule (Snakemake benchmark TSVs of each batch's jobs):\n", common.table(rule_rows)]
+               reporting.Table("assets", asset_rows, digits={k: 1 for k in asset_rows[0] if k.endswith("_s")}),
+               "Per rule (Snakemake benchmark TSVs of each batch's jobs):\n", reporting.Table("table2", rule_rows)]
         ran = [r for r in asset_rows if r["wall_s"] == r["wall_s"]]
-        common.plot_lines(out / "scaling_assets.png", [r["targets"] for r in asset_rows],
+        plots.plot_lines(out / "scaling_assets.png", [r["targets"] for r in asset_rows],
                           {"dry-run DAG s": [r["dry_run_s"] for r in asset_rows],
                            "wall s": [r["wall_s"] for r in asset_rows],
                            "wall per target s": [r["wall_per_target_s"] for r in asset_rows]},
@@ -187,7 +197,7 @@ def main(argv=None):
             md.append(f"Largest batch run: {ran[-1]['targets']} targets in {ran[-1]['wall_s']:.0f} s "
                       f"({ran[-1]['wall_per_target_s']:.1f} s per target on 2 cores).\n")
         csvs["assets"], csvs["rules"] = asset_rows, rule_rows
-    common.write_report(out, "scaling", "\n".join(md), csvs, quick=a.quick)
+    reporting.write_report(out, "scaling", md, csvs, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """A 50-asset scene stylized by the workflow with the cpu preset, training excluded.
 
 The scene: 50 mesh nodes, each with its own geometry, so every one is computed (no instancing
-shortcut): 5 distinct variants (`common.distinct_variants`: anisotropic scale, warp, bend and
+shortcut): 5 distinct variants (`mesh_sets.distinct_variants`: anisotropic scale, warp, bend and
 rotation with per-variant parameters) of each of 10 meshes, 6 quadrupeds (demo cow, pig, horse,
 Spot; shared sheep, llama) and 4 fish (demo clownfish, shark, Blub; shared piranha), laid out on a
 grid with a heading each. Node globs `quad_*` -> quadrupeds/spot and `fish_*` -> fish/blub.
@@ -28,7 +28,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import mesh_sets  # noqa: E402
+import plots  # noqa: E402
+import reporting  # noqa: E402
+import workflow_runs  # noqa: E402
+from tritex.geometry.mesh_io import load_mesh  # noqa: E402
 
 QUADRUPEDS = {
     "cow": "demo:quadrupeds/cow.glb",
@@ -57,8 +62,8 @@ def build_scene(path: Path, count: int, quick: bool) -> dict:
     quads = dict(list(QUADRUPEDS.items())[: 3 if quick else None])
     fish = dict(list(FISH.items())[: 3 if quick else None])
     n_quad = round(count * len(quads) / (len(quads) + len(fish)))
-    items = [("quad", v) for v in common.distinct_variants({k: common.load_mesh(common.mesh_file(p)) for k, p in quads.items()}, n_quad, seed=1)]
-    items += [("fish", v) for v in common.distinct_variants({k: common.load_mesh(common.mesh_file(p)) for k, p in fish.items()}, count - n_quad, seed=2)]
+    items = [("quad", v) for v in mesh_sets.distinct_variants({k: load_mesh(mesh_sets.mesh_file(p)) for k, p in quads.items()}, n_quad, seed=1)]
+    items += [("fish", v) for v in mesh_sets.distinct_variants({k: load_mesh(mesh_sets.mesh_file(p)) for k, p in fish.items()}, count - n_quad, seed=2)]
     rng = np.random.default_rng(0)
     scene = trimesh.Scene()
     faces = {}
@@ -79,7 +84,7 @@ def build_scene(path: Path, count: int, quick: bool) -> dict:
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "scene")
+    p = benchenv.parser(__doc__, "scene")
     p.add_argument("--assets", type=int, help="mesh nodes in the scene (default 50; quick 6)")
     p.add_argument("--steps", type=int, help="training steps of the two models (excluded; default 20, quick 3)")
     a = p.parse_args(argv)
@@ -92,24 +97,24 @@ def main(argv=None):
     config = {
         "preset": "cpu",
         "categories": {
-            "quadrupeds": {"sources": {"spot": str(common.DEMO / "quadrupeds" / "spot.glb")}},
-            "fish": {"sources": {"blub": str(common.DEMO / "fish" / "blub.glb")}},
+            "quadrupeds": {"sources": {"spot": str(benchenv.DEMO / "quadrupeds" / "spot.glb")}},
+            "fish": {"sources": {"blub": str(benchenv.DEMO / "fish" / "blub.glb")}},
         },
         "assets": {"spot": {"rotate_y": 180}},
         "scenes": {SCENE: {"file": str(scene_path), "assign": {"quad_*": "quadrupeds/spot", "fish_*": "fish/blub"}}},
         "augment": {"count": 1},
         "train": {"steps": a.steps or (3 if a.quick else 20), "view_bank": 12},
     }
-    common.write_config(work, config)
-    common.run_snakemake(work, ["results/models/quadrupeds/spot.pt", "results/models/fish/blub.pt"])
+    workflow_runs.write_config(work, config)
+    workflow_runs.run_snakemake(work, ["results/models/quadrupeds/spot.pt", "results/models/fish/blub.pt"])
     target = f"results/scenes/{SCENE}.glb"
     # every part is computed in the timed run: drop what an earlier run left (parts, job records)
     shutil.rmtree(work / "results" / "scenes", ignore_errors=True)
     for old in (work / "results" / "benchmarks").glob("scene_*"):
         shutil.rmtree(old)
-    wall = common.run_snakemake(work, [target], cores=a.threads)
-    jobs = common.job_benchmarks(work, match=lambda rel: rel.parts[0].startswith("scene_") and SCENE in rel.parts[1:] + (rel.stem,))
-    per_rule = common.rule_summary(jobs)
+    wall = workflow_runs.run_snakemake(work, [target], cores=a.threads)
+    jobs = workflow_runs.job_benchmarks(work, match=lambda rel: rel.parts[0].startswith("scene_") and SCENE in rel.parts[1:] + (rel.stem,))
+    per_rule = workflow_runs.rule_summary(jobs)
     order = ["scene_plan", "scene_extract", "scene_normalize", "scene_simplify", "scene_features", "scene_transfer", "scene_assemble"]
     per_rule.sort(key=lambda r: order.index(r["rule"]) if r["rule"] in order else len(order))
     job_sum = next(r["sum_s"] for r in per_rule if r["rule"] == "ALL")
@@ -122,17 +127,17 @@ def main(argv=None):
            f"(This run has {count} assets, not 50; linearly scaled to 50: about {wall * 50 / count:.0f} s "
            f"against the 600 s target.)\n"),
         "Per rule, from results/benchmarks/scene_*/ (seconds per job; max RSS in MB):\n",
-        common.table(per_rule, digits={"sum_s": 1, "mean_s": 2, "max_s": 2, "max_rss_mb": 0}),
+        reporting.Table("scene", per_rule, digits={"sum_s": 1, "mean_s": 2, "max_s": 2, "max_rss_mb": 0}),
     ]
     rules = [r for r in per_rule if r["rule"] != "ALL"]
-    common.plot_bars(out / "scene.png", [r["rule"].removeprefix("scene_") for r in rules],
+    plots.plot_bars(out / "scene.png", [r["rule"].removeprefix("scene_") for r in rules],
                      {"sum s": [r["sum_s"] for r in rules]}, "seconds (sum over jobs)",
                      f"Scene of {count} assets: job time per rule (wall {wall:.0f} s)")
     md.append("![time per rule](scene.png)\n")
     mean = {r["rule"]: r["mean_s"] for r in per_rule}
     values = {"scene": {"assets": count, "wall_s": wall, "per_asset_s": wall / count,
                         "features_mean_s": mean.get("scene_features", float("nan")), "transfer_mean_s": mean.get("scene_transfer", float("nan"))}}
-    common.write_report(out, "scene", "\n".join(md), {"": per_rule + [{"rule": "WALL", "sum_s": wall}], "jobs": jobs},
+    reporting.write_report(out, "scene", md, {"": per_rule + [{"rule": "WALL", "sum_s": wall}], "jobs": jobs},
                         values=values, quick=a.quick)
 
 

@@ -34,26 +34,31 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import measurement  # noqa: E402
+import mesh_sets  # noqa: E402
+import reporting  # noqa: E402
+from tritex.geometry.mesh_io import load_mesh, save_glb  # noqa: E402
 
 
 def make_target(work: Path) -> Path:
     from tritex.eval.deform import smooth_warp, subdivide_sliding
 
-    path = work / common.cache_key({"mesh": "quadrupeds/spot_cow.glb", "amplitude": 0.03, "seed": 1}, ["tritex.eval.deform"]) / "target_raw.glb"
+    path = work / caches.cache_key({"mesh": "quadrupeds/spot_cow.glb", "amplitude": 0.03, "seed": 1}, ["tritex.eval.deform"]) / "target_raw.glb"
     path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists():
-        spot = common.load_mesh(common.mesh_file("quadrupeds/spot_cow.glb"))
-        common.save_glb(smooth_warp(subdivide_sliding(spot), amplitude=0.03, seed=1).bare(), path)
+        spot = load_mesh(mesh_sets.mesh_file("quadrupeds/spot_cow.glb"))
+        save_glb(smooth_warp(subdivide_sliding(spot), amplitude=0.03, seed=1).bare(), path)
     return path
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "stages")
+    p = benchenv.parser(__doc__, "stages")
     p.add_argument("--model", help="a trained checkpoint (geometric features) instead of the tiny one trained here")
     p.add_argument("--steps", type=int, help="train steps to time (default 20, quick 3)")
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
     import numpy as np
     import trimesh
 
@@ -65,8 +70,11 @@ def main(argv=None):
     from tritex.geometry.stages import normalize_file, simplify_file
     from tritex.model.train import TrainConfig, Trainer, build_model, build_view_bank, load_variants
     from tritex.features import settings_json as feature_settings_json
-    from tritex.transfer.apply import (BakeSettings, bake, feature_config_from_model, load_model,
-                                 network_field, read_frame, transfer_raw)
+    from tritex.config.settings import Bake
+    from tritex.transfer.bake import bake
+    from tritex.transfer.network_field import feature_config_from_model, load_model, network_field
+    from tritex.geometry.stages import read_frame
+    from tritex.transfer.apply import transfer_raw
     from tritex.model.triplane import project
     from tritex.model.network import TriTexNet
 
@@ -76,10 +84,10 @@ def main(argv=None):
     steps = a.steps or (3 if a.quick else 20)
     preset = resolve({"preset": "cpu"})
     raw = make_target(work)
-    model_path = Path(a.model) if a.model else common.shared_tiny_model(out, a.quick)
+    model_path = Path(a.model) if a.model else caches.shared_tiny_model(out, a.quick)
     model = load_model(model_path, "cpu")
     fcfg = feature_config_from_model(model, "cpu")
-    st = common.Stages()
+    st = measurement.Stages()
 
     with st("normalize"):
         normalize_file(raw, work / "n.glb", work / "n.json")
@@ -106,8 +114,8 @@ def main(argv=None):
         src_mesh = load_mesh(source_dir / "source.glb")
         bank = build_view_bank(src_mesh, cfg.view_bank, cfg.view_size, 0)
         trainer = Trainer(src_mesh, variants, bank, TriTexNet(build_model(preset["model"], cfg)), cfg)
-        median, times = common.median_time(trainer.step, steps)
-        st.add("train step (median)", median, common.peak_rss_mb(), steps=steps, min_s=min(times), max_s=max(times))
+        median, times = measurement.median_time(trainer.step, steps)
+        st.add("train step (median)", median, measurement.peak_rss_mb(), steps=steps, min_s=min(times), max_s=max(times))
         del trainer, bank
 
     mesh = load_mesh(work / "n.glb")
@@ -122,14 +130,14 @@ def main(argv=None):
     baked = {}
     for size in (512, 1024):
         with st(f"bake {size}^2", texels=size * size):
-            baked[size] = bake(mesh, field, BakeSettings(size=size))
+            baked[size] = bake(mesh, field, Bake(size=size))
     with st("GLB export (512^2)"):
         export_glb(baked[512], work / "out.glb", read_frame(work / "n.json"))
 
-    settings = BakeSettings.from_section(preset["bake"])
+    settings = Bake(**preset["bake"])
     with st("END TO END in process (transfer_raw)"):
         transfer_raw(model, raw, work / "e2e.glb", "network", settings)
-    cli = common.measure_command("tritex.cli", ["transfer", str(model_path), str(raw), str(work / "e2e_cli.glb"),
+    cli = measurement.measure_command("tritex.cli", ["transfer", str(model_path), str(raw), str(work / "e2e_cli.glb"),
                                                 "--threads", str(a.threads)], threads=a.threads)
     st.add("END TO END command (tritex transfer)", cli["seconds"], cli["peak_rss_mb"], inner_s=cli["inner_seconds"])
 
@@ -143,7 +151,7 @@ def main(argv=None):
         f"(simplified to {len(simplified.faces)} faces for features); model {model_path.name} "
         f"(R {model.resolution}, {model.pca.dims} PCA dims); {a.threads} threads; "
         f"load average {' '.join(f'{x:.1f}' for x in os.getloadavg())}.\n",
-        common.table(rows, digits={"seconds": 2, "peak_rss_mb": 0}),
+        reporting.Table("stages", rows, digits={"seconds": 2, "peak_rss_mb": 0}),
         f"Sum of the chain's stages ({', '.join(chain)}): {chain_sum:.1f} s. "
         f"End to end as a command: {e2e:.1f} s ({cli['inner_seconds']:.1f} s after interpreter start), "
         f"peak RSS {cli['peak_rss_mb']:.0f} MB; target <= 30 s: {'met' if e2e <= 30 else 'NOT met'}.\n",
@@ -151,7 +159,7 @@ def main(argv=None):
     values = {"target": {"command_s": e2e, "in_process_s": cli["inner_seconds"]}}
     if any(r["stage"] == "train step (median)" for r in st.rows):
         values["train_step_median_s"] = st.seconds("train step (median)")
-    common.write_report(out, "stages", "\n".join(md), {"": st.rows}, values=values, quick=a.quick)
+    reporting.write_report(out, "stages", md, {"": st.rows}, values=values, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -42,7 +42,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import mesh_sets  # noqa: E402
+import reporting  # noqa: E402
 
 BUSY = "import time\nend = time.time() + float(__import__('sys').argv[1])\nx = 0\nwhile time.time() < end:\n    x += 1\n"
 SOURCE = "demo:fish/blub.glb"
@@ -69,7 +71,7 @@ def prepare(work: Path, source: str = SOURCE) -> dict:
     files = {"mesh": work / "source.glb", "frame": work / "source.json", "features": work / "source.h5"}
     if not files["features"].exists():
         resolved = resolve({"preset": "cpu"})
-        normalize_file(common.mesh_file(source), files["mesh"], files["frame"], require_appearance=True)
+        normalize_file(mesh_sets.mesh_file(source), files["mesh"], files["frame"], require_appearance=True)
         simplified = simplify_file(files["mesh"], work / "simplified.glb", resolved["simplify"]["faces"])
         extract_to_file(simplified, FeatureConfig(backends=resolved["features"]["backend"]), files["features"], source)
     return {k: str(v) for k, v in files.items()}
@@ -117,7 +119,7 @@ def measure(spec: dict, wait: dict, loaded: bool, load_seconds: float) -> dict:
     from tritex.runtime.threads import WAIT_VARS, environment
 
     base = {k: v for k, v in os.environ.items() if k not in WAIT_VARS}
-    env = common.thread_env(spec["threads"], environment(spec["threads"], base, wait=wait))
+    env = benchenv.thread_env(spec["threads"], environment(spec["threads"], base, wait=wait))
     busy = subprocess.Popen([sys.executable, "-c", BUSY, str(load_seconds)]) if loaded else None
     try:
         time.sleep(0.2 if loaded else 0.0)
@@ -133,7 +135,7 @@ def measure(spec: dict, wait: dict, loaded: bool, load_seconds: float) -> dict:
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "train_load")
+    p = benchenv.parser(__doc__, "train_load")
     p.add_argument("--steps", type=int, help="timed steps per measurement (default 30, quick 12)")
     p.add_argument("--rounds", type=int, help="alternating rounds (default 2, quick 1)")
     p.add_argument("--settings", nargs="+", help="only these settings (names as in the table)")
@@ -175,12 +177,12 @@ def main(argv=None):
         f"cpu preset step (R 64, 4 views of 96², source {SOURCE}), {steps} timed steps per measurement, "
         f"{rounds} alternating rounds; load: one busy pure-Python process. Load average (1 min) before the "
         f"measurements: {min(loads):.2f}-{max(loads):.2f} (this script's own load included).\n",
-        common.table(rows, digits={"idle_s": 3, "idle_max_s": 3, "loaded_s": 3, "loaded_max_s": 3, "loaded/idle": 2, "loaded/best idle": 2}),
+        reporting.Table("load", rows, digits={"idle_s": 3, "idle_max_s": 3, "loaded_s": 3, "loaded_max_s": 3, "loaded/idle": 2, "loaded/best idle": 2}),
         "What each measuring process ran with (`tritex.runtime.threads.settings()`):\n",
-        common.table(thread_rows),
-        "## Machine\n\n" + common.machine_markdown(),
+        reporting.Table("threads", thread_rows),
+        "## Machine\n\n" + reporting.machine_markdown(),
     ]
-    common.write_report(out, "train_load", "\n".join(md), {"": rows}, quick=a.quick)
+    reporting.write_report(out, "train_load", md, {"": rows}, quick=a.quick)
 
 
 def argparse_hidden():

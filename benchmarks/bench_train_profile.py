@@ -48,7 +48,8 @@ from tritex.runtime.threads import configure  # noqa: E402
 
 configure(None)  # OpenMP's wait policy as `tritex train` sets it, before torch loads
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import reporting  # noqa: E402
 from bench_train_load import SOURCE, prepare  # noqa: E402
 
 
@@ -137,11 +138,12 @@ def make_variants(work: Path, files: dict, count: int) -> tuple[list[str], list[
     """The preset's preprocessing variants of the source (augment + features), made once."""
     from tritex.config.loading import resolve
     from tritex.features import FeatureConfig, extract_to_file
-    from tritex.geometry.stages import AugmentConfig, augment_file
+    from tritex.config.settings import Augment
+    from tritex.geometry.stages import augment_file
 
     resolved = resolve({"preset": "cpu"})
     acfg = resolved["augment"]
-    cfg = AugmentConfig(count, tuple(acfg["scale"]), acfg["rotation_deg"], acfg["anisotropic"])
+    cfg = Augment(count, tuple(acfg["scale"]), acfg["rotation_deg"], acfg["anisotropic"])
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
     features, transforms = [files["features"]], []
     for k in range(count):
@@ -156,12 +158,12 @@ def make_variants(work: Path, files: dict, count: int) -> tuple[list[str], list[
 
 def export_rev(rev: str, work: Path) -> Path:
     """A `git archive` of REV under work/rev-<sha> (made once), to run its `tritex` from."""
-    sha = subprocess.run(["git", "-C", str(common.REPO), "rev-parse", "--short", rev], capture_output=True, text=True,
+    sha = subprocess.run(["git", "-C", str(benchenv.REPO), "rev-parse", "--short", rev], capture_output=True, text=True,
                          check=True).stdout.strip()
     folder = work / f"rev-{sha}"
     if not (folder / "tritex").is_dir():
         folder.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(["git", "-C", str(common.REPO), "archive", sha, "tritex", "workflow/schemas"],
+        archive = subprocess.run(["git", "-C", str(benchenv.REPO), "archive", sha, "tritex", "workflow/schemas"],
                                  capture_output=True, check=True).stdout
         subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
     return folder
@@ -178,7 +180,7 @@ def run_command(code: Path, files: dict, features, transforms, out: Path, steps:
     from tritex.runtime.threads import WAIT_VARS
 
     # not this process's wait policy: each revision's command sets up its own threads, as a user runs it
-    env = {k: v for k, v in common.thread_env(threads).items() if k not in WAIT_VARS} | {"PYTHONPATH": str(code)}
+    env = {k: v for k, v in benchenv.thread_env(threads).items() if k not in WAIT_VARS} | {"PYTHONPATH": str(code)}
     out.with_suffix(".partial.pt").unlink(missing_ok=True)
     start = time.perf_counter()
     # cwd=code: `python -m` puts the working directory first on sys.path, so it must be that revision's
@@ -202,7 +204,7 @@ def run_command(code: Path, files: dict, features, transforms, out: Path, steps:
 
 
 def main(argv=None):
-    p = common.parser(__doc__, "train_profile")
+    p = benchenv.parser(__doc__, "train_profile")
     p.add_argument("--steps", type=int, help="profiled steps per round and set-up (default 20, quick 5)")
     p.add_argument("--rounds", type=int, help="alternating rounds (default 3, quick 1)")
     p.add_argument("--head", default="colour", choices=["colour", "source_point"])
@@ -211,7 +213,7 @@ def main(argv=None):
     p.add_argument("--train-steps", type=int, help="with --command: --steps of the command (default the preset's; quick 50)")
     p.add_argument("--variants", type=int, help="with --command: preprocessing variants (default the preset's 5; quick 1)")
     a = p.parse_args(argv)
-    common.set_threads(a.threads)
+    benchenv.set_threads(a.threads)
     from tritex.config.loading import resolve
     from tritex.runtime.threads import settings as thread_settings
 
@@ -226,14 +228,14 @@ def main(argv=None):
         f"alternating; `after` runs the network in {info['precision']}. {a.threads} threads "
         f"({thread_settings()}); load average (1 min) during the rounds "
         f"{min(info['loads']):.2f}-{max(info['loads']):.2f}.\n",
-        common.table(rows, digits={"before_ms": 1, "after_ms": 1, "after/before": 2}),
+        reporting.Table("stages", rows, digits={"before_ms": 1, "after_ms": 1, "after/before": 2}),
     ]
     csv = {"": rows}
     if a.command:
         count = a.variants if a.variants is not None else (1 if a.quick else resolve({"preset": "cpu"})["augment"]["count"])
         features, transforms = make_variants(work, files, count)
         train_steps = a.train_steps or (50 if a.quick else None)
-        codes = {"now": common.REPO}
+        codes = {"now": benchenv.REPO}
         if a.rev:
             codes[a.rev] = export_rev(a.rev, work)
         cmd_rows = []
@@ -246,13 +248,13 @@ def main(argv=None):
         steps_label = train_steps or resolve({"preset": "cpu"})["train"]["steps"]
         md += [
             f"## The whole `tritex train` command ({steps_label} steps, {count} preprocessing variants, {a.threads} threads)\n",
-            common.table(cmd_rows, digits={k: 1 for k in cmd_rows[0] if k.endswith("_s")} | {"load_avg": 2, "peak_rss_mb": 0}),
+            reporting.Table("command", cmd_rows, digits={k: 1 for k in cmd_rows[0] if k.endswith("_s")} | {"load_avg": 2, "peak_rss_mb": 0}),
             f"Goal: <= 300 s on 2 idle cores for {steps_label} steps: "
             + ", ".join(f"{r['code']} {'met' if r['wall_s'] <= 300 else 'NOT met'}" for r in cmd_rows) + ".\n",
         ]
         csv["command"] = cmd_rows
-    md.append("## Machine\n\n" + common.machine_markdown())
-    common.write_report(out, "train_profile", "\n".join(md), csv, quick=a.quick)
+    md.append("## Machine\n\n" + reporting.machine_markdown())
+    reporting.write_report(out, "train_profile", md, csv, quick=a.quick)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ from tritex.config.loading import resolve  # noqa: E402
 from tritex.model.losses import make_appearance_loss, masked_mse  # noqa: E402
 from tritex.model.network import TriTexNet, param_groups  # noqa: E402
 from tritex.model.train import TrainConfig, build_model  # noqa: E402
+import reporting  # noqa: E402  (benchmarks/reporting.py, beside this script)
 
 HIT_FRACTION = 0.35  # share of a view's pixels that hit a normalized mesh, measured on the demo meshes
 
@@ -84,11 +85,11 @@ def main(argv=None):
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         where = f"CPU, {args.threads} threads"
     params = sum(p.numel() for p in net.parameters())
-    print("| preset | device | R | C | in channels | points/step | params | s/step (median) | peak memory GiB |")
-    print("|---|---|---|---|---|---|---|---|---|")
     times.sort()
-    print(f"| {args.preset} | {where} | {R} | {model_cfg.channels} | {model_cfg.in_channels} | {n_points} | "
-          f"{params / 1e6:.2f} M | {times[len(times) // 2]:.3f} | {peak:.2f} |")
+    row = {"preset": args.preset, "device": where, "R": f"{R}", "C": f"{model_cfg.channels}", "in channels": f"{model_cfg.in_channels}",
+           "points/step": f"{n_points}", "params": f"{params / 1e6:.2f} M", "s/step (median)": f"{times[len(times) // 2]:.3f}",
+           "peak memory GiB": f"{peak:.2f}"}
+    reporting.print_report("train_step", [reporting.Table("step", [row])])
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ A block is `<!-- bench:NAME:start -->` ... `<!-- bench:NAME:end -->`; everything
 generated. NAME is `<results file>.<table>` (that table, as the benchmark printed it),
 `<results file>.meta` (where and when it was measured, from what command), or one of the sentences and
 composite tables in BLOCKS below, which quote the files' `values` and tables. Each benchmark writes
-its results file (`benchmarks/common.py::write_results`); `benchmarks/run_all.py` runs them all.
+its results file (`benchmarks/reporting.py::write_results`); `benchmarks/run_all.py` runs them all.
 Prose outside the blocks carries no measured numbers. Stdlib only, so the test runs it in no time.
 """
 

@@ -6,15 +6,16 @@ Each benchmark runs as its own process, one after the other (they would only com
 2 cores otherwise), with its output in results/bench/logs/<name>.log. The suite's own scripts
 (stages, scaling, scene, baselines, ablation, correspondence, cross_instance, fmap_speed, demo) write
 results/bench/<name>.md, CSVs and PNGs; the older ones (projection, features, bake, feature_choice, dag,
-hostile, appearance_loss, train_step) print markdown, which is saved as <name>.md; quality writes
+hostile, appearance_loss, train_step) print it, which is saved as <name>.md; quality writes
 results/bench/quality/quality.md, and quality_source_point (the same benchmark with the source-point
 head, scoring fmap too) results/bench/quality/source_point/quality.md. README.md then holds the machine (CPU model, cores, RAM, torch, date,
 load), a status line per benchmark and every table.
 A failing benchmark is reported in README.md and does not stop the others (exit status 1 at the end).
 
 Every benchmark also writes its committed results file, benchmarks/results/<name>.json (its tables,
-the figures the README's sentences quote, machine, date, load, command line, git commit), from which
-`benchmarks/render_readme.py` renders the README's measured figures; then run that script. --quick
+handed over as named rows, `reporting.Table`; the figures the README's sentences quote, machine, date,
+load, command line, git commit), from which `benchmarks/render_readme.py` renders the README's measured
+figures; then run that script. --quick
 runs write theirs to results/bench/results/ instead, so tiny runs never replace the committed figures.
 `--skip demo` leaves out the demo run (a fresh `snakemake --cores 2` of the demo config, about a
 quarter of an hour).
@@ -37,7 +38,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import common  # noqa: E402
+import benchenv  # noqa: E402
+import ground_truth  # noqa: E402
+import reporting  # noqa: E402
+from tritex.runtime.atomic import write_bytes_atomic  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -83,7 +87,8 @@ BENCHMARKS = {
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
 OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "learned_descriptor", "fmap_speed", "demo", "train_profile", "train_load", "ablation_heads")
 QUALITY = {"quality": Path("quality") / "quality.md", "quality_source_point": Path("quality") / "source_point" / "quality.md"}
-WRITE_OWN_RESULTS = OWN + tuple(QUALITY)  # the others' results files run_all writes from the markdown they print
+# The others only print their report (saved here as <name>.md); each writes its results file where
+# TRITEX_BENCH_RESULTS names the folder (`reporting.print_report`), which run_all sets for them in full mode too.
 
 
 def markdown_path(name: str, out: Path) -> Path:
@@ -120,14 +125,16 @@ def run_one(name: str, a, out: Path) -> dict:
     cmd = command(name, a, out)
     log = out / "logs" / f"{name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
-    env = common.thread_env()
-    env["PYTHONPATH"] = str(common.REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env = benchenv.thread_env()
+    env["PYTHONPATH"] = str(benchenv.REPO) + os.pathsep + env.get("PYTHONPATH", "")
     if a.quick:  # tiny runs never replace the committed results files
         env["TRITEX_BENCH_RESULTS"] = str(out / "results")
+    elif name not in OWN and name not in QUALITY:  # a script that only prints writes its results file only when told where
+        env["TRITEX_BENCH_RESULTS"] = str(benchenv.RESULTS_DIR)
     print(f"== {name}: {' '.join(cmd)}", flush=True)
     start = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, cwd=common.REPO, env=env, capture_output=True, text=True, timeout=a.timeout)
+        proc = subprocess.run(cmd, cwd=benchenv.REPO, env=env, capture_output=True, text=True, timeout=a.timeout)
         rc, stdout, stderr = proc.returncode, proc.stdout, proc.stderr
     except subprocess.TimeoutExpired as exc:
         rc, stdout, stderr = "timeout", exc.stdout or "", (exc.stderr or "") + f"\ntimed out after {a.timeout} s"
@@ -135,11 +142,7 @@ def run_one(name: str, a, out: Path) -> dict:
     seconds = time.perf_counter() - start
     log.write_text(f"$ {' '.join(cmd)}\n\n--- stdout\n{stdout}\n--- stderr\n{stderr}")
     if rc == 0 and name not in OWN and name not in QUALITY:
-        common.write_bytes_atomic(md_path, stdout.encode())
-    if rc == 0 and name not in OWN and name not in WRITE_OWN_RESULTS:  # scripts that only print: their results file
-        text = md_path.read_text() if md_path.is_file() else stdout
-        command_line = " ".join(["benchmarks/" + BENCHMARKS[name][0], *map(str, cmd[2:])])
-        common.write_results(name, text, quick=a.quick, out_dir=out, command=command_line)
+        write_bytes_atomic(md_path, stdout.encode())
     if rc == 0 and md_path.exists():
         text = md_path.read_text()
     else:
@@ -168,15 +171,15 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--inception", default="", help="InceptionV3 weights for SIFID (baselines, ablation)")
     p.add_argument("--clip", default="", help="local CLIP model directory (baselines, ablation)")
-    p.add_argument("--sources", nargs="+", choices=common.GT_SOURCES,
+    p.add_argument("--sources", nargs="+", choices=ground_truth.GT_SOURCES,
                    help="ground-truth source meshes of baselines and ablation (default: all four)")
     p.add_argument("--timeout", type=float, help="seconds allowed per benchmark (default: none)")
-    p.add_argument("--out", default=str(common.BENCH_DIR))
+    p.add_argument("--out", default=str(benchenv.BENCH_DIR))
     a = p.parse_args(argv)
     out = Path(a.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     names = [n for n in (a.only or BENCHMARKS) if n not in a.skip]
-    machine = common.machine_markdown()
+    machine = reporting.machine_markdown()
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     t0 = time.perf_counter()
     results = [run_one(name, a, out) for name in names]
@@ -200,11 +203,11 @@ def main(argv=None):
         machine,
         f"Load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}.\n",
         "## Benchmarks run\n",
-        common.table([{k: r[k] for k in ("benchmark", "status", "wall_s", "command")} for r in results], digits={"wall_s": 0}),
+        reporting.table([{k: r[k] for k in ("benchmark", "status", "wall_s", "command")} for r in results], digits={"wall_s": 0}),
     ]
     for r in results:
         doc += [f"## {BENCHMARKS[r['benchmark']][1]} (`{BENCHMARKS[r['benchmark']][0]}`)\n", strip_heading(r["text"])]
-    common.write_bytes_atomic(out / "README.md", "\n".join(doc).encode())
+    write_bytes_atomic(out / "README.md", "\n".join(doc).encode())
     print(f"-> {out / 'README.md'}")
     return 0 if all(r["status"] == "ok" or r["status"].startswith(("missing", "earlier")) for r in results) else 1
 

@@ -11,34 +11,23 @@ import os
 import shutil
 import struct
 import subprocess
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
-from selenium import webdriver
 from selenium.webdriver import ActionChains
-from selenium.webdriver.chrome.service import Service
 
 from conftest import REPO, run_snakemake
 from test_workflow import TINY, tiny_project
+from tritex.report.browser import chromium as browser_session
+from tritex.report.browser import missing_tools, wait_loaded
 
 # A workflow run and a browser: about 95 s on an idle Xeon, so these run with the slow tests.
 pytestmark = pytest.mark.slow
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 BLENDER = shutil.which("blender")
-# Headless with no GPU: WebGL runs on SwiftShader. The networking flags keep Chromium from
-# reaching out at start (nothing here may be fetched, and the page must not need it).
-CHROMIUM_FLAGS = (
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--window-size=1400,700",
-)
-LOAD_TIMEOUT_S = 90
 
 
 @pytest.fixture(scope="module")
@@ -54,22 +43,12 @@ def run_dir(tmp_path_factory):
 
 
 def chromium(*extra_flags):
-    """Headless Chromium driven by chromedriver, with a fresh profile; yields the driver."""
-    for tool in (CHROMIUM, CHROMEDRIVER):
-        if not Path(tool).is_file():
-            pytest.fail(f"{tool} missing: scripts/setup.sh installs Debian's chromium and chromium-driver")
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    profile = tempfile.mkdtemp(prefix="tritex-chromium-")
-    for flag in (*CHROMIUM_FLAGS, *extra_flags, f"--user-data-dir={profile}"):
-        opts.add_argument(flag)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
-    try:
+    """Headless Chromium (`tritex.report.browser`) in the report's window size; yields the driver."""
+    missing = missing_tools()
+    if missing:
+        pytest.fail(f"{', '.join(missing)} missing: scripts/setup.sh installs Debian's chromium and chromium-driver")
+    with browser_session("--window-size=1400,700", *extra_flags, browser_log=True) as driver:
         yield driver
-    finally:
-        driver.quit()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")
@@ -79,16 +58,6 @@ def browser():
 
 def _states(driver) -> list[str]:
     return driver.execute_script("return Array.from(document.querySelectorAll('model-viewer'), v => v.dataset.state || '')")
-
-
-def _wait_loaded(driver, viewer) -> str:
-    deadline = time.time() + LOAD_TIMEOUT_S
-    while time.time() < deadline:
-        state = viewer.get_attribute("data-state")
-        if state in ("loaded", "error"):
-            return state
-        time.sleep(0.2)
-    return "timeout"
 
 
 def _variance_inside(png: bytes) -> float:
@@ -114,7 +83,7 @@ def test_gallery_in_chromium(run_dir, browser):
     assert _states(browser)[-1] == ""
     for viewer in viewers:
         browser.execute_script("arguments[0].scrollIntoView({block: 'center'})", viewer)
-        assert _wait_loaded(browser, viewer) == "loaded", viewer.get_attribute("data-payload")
+        assert wait_loaded(browser, viewer) == "loaded", viewer.get_attribute("data-payload")
     # Scrolled away again, the viewers at the top let their models go.
     browser.execute_script("window.scrollTo(0, document.body.scrollHeight)")
     time.sleep(1)
@@ -132,7 +101,7 @@ def test_gallery_in_chromium(run_dir, browser):
     fish_row = browser.find_elements("css selector", ".row")[1]
     first, second, third = fish_row.find_elements("css selector", "model-viewer")
     browser.execute_script("arguments[0].scrollIntoView({block: 'center'})", first)
-    assert _wait_loaded(browser, first) == _wait_loaded(browser, second) == _wait_loaded(browser, third) == "loaded"
+    assert wait_loaded(browser, first) == wait_loaded(browser, second) == wait_loaded(browser, third) == "loaded"
     orbit = "return arguments[0].getCameraOrbit().theta"
     before = browser.execute_script(orbit, second)
     ActionChains(browser).move_to_element(first).click_and_hold().move_by_offset(120, 0).release().perform()
@@ -161,9 +130,9 @@ def test_gallery_in_chromium(run_dir, browser):
     browser.execute_script("arguments[0].scrollIntoView({block: 'start'})", fish_section)
     time.sleep(1)
     for viewer in fish_section.find_elements("css selector", "model-viewer"):
-        assert _wait_loaded(browser, viewer) == "loaded"
+        assert wait_loaded(browser, viewer) == "loaded"
     time.sleep(1)
-    out = os.environ.get("TRITEX_GALLERY_SCREENSHOT")  # e.g. docs/gallery.png, for the README
+    out = os.environ.get("TRITEX_GALLERY_SCREENSHOT")  # e.g. results/clients.png (docs/report.png: scripts/screenshot_report.py)
     if out:
         browser.save_screenshot(str(REPO / out))
     print(f"browser check: {time.time() - t0:.1f} s")
@@ -187,7 +156,7 @@ def test_standalone_gallery_for_snakemake_report(run_dir, browser):
     browser.get(page.as_uri())
     viewer = browser.find_elements("css selector", "model-viewer")[2]
     browser.execute_script("arguments[0].scrollIntoView({block: 'center'})", viewer)
-    assert _wait_loaded(browser, viewer) == "loaded"
+    assert wait_loaded(browser, viewer) == "loaded"
     assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
 
     run_snakemake(run_dir, "--report", str(run_dir / "report.html"), "--configfile", str(run_dir / "config.yaml"))
@@ -223,7 +192,7 @@ def test_hundred_targets_load_only_what_is_in_view(run_dir, browser, tmp_path):
     assert most <= 16
     print(f"100 targets: {at_top} viewers hold a model at the top, at most {most} while scrolling")
     last = browser.find_elements("css selector", "model-viewer")[-1]
-    assert _wait_loaded(browser, last) == "loaded"
+    assert wait_loaded(browser, last) == "loaded"
     assert browser.execute_script("return document.querySelectorAll('script[id^=payload-]').length") == 0
     assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
 

@@ -21,9 +21,13 @@ def test_a_module_change_changes_the_rules_that_reach_it_and_no_other(tmp_path):
     with open(root / "transfer" / "bake.py", "a") as fh:
         fh.write("\n# a change\n")
     after = code_versions(root)
-    changed = {name for name in before if before[name] != after[name]}
-    assert {"transfer", "correspond", "sheet", "gallery"} <= changed  # transfer/apply.py imports bake
-    assert not changed & {"normalize", "simplify", "augment", "scene-plan", "features", "evaluate"}, changed
+    assert {name for name in before if before[name] != after[name]} == {"transfer"}  # only transfer/apply.py bakes
+    with open(root / "transfer" / "fmap_field.py", "a") as fh:
+        fh.write("\n# a change\n")
+    again = code_versions(root)
+    changed = {name for name in after if after[name] != again[name]}
+    assert {"transfer", "correspond", "map-picture", "gallery"} <= changed  # the map's field, and the map pictures
+    assert not changed & {"normalize", "simplify", "augment", "scene-plan", "features", "evaluate", "train"}, changed
 
 
 def test_a_subcommand_change_changes_only_its_rule(tmp_path):
@@ -72,7 +76,7 @@ def test_every_rule_versions_the_subcommand_it_runs():
 
 
 def test_benchmark_cache_keys_follow_the_modules_they_name(tmp_path):
-    """benchmarks/common.py::cache_key hashes modules_digest: a module's import closure, nothing else."""
+    """benchmarks/caches.py::cache_key hashes modules_digest: a module's import closure, nothing else."""
     from tritex.runtime.codeversion import modules_digest
 
     root = package_copy(tmp_path)

@@ -26,9 +26,14 @@ from tritex.geometry.mesh_io import save_glb
 from tritex.geometry.mesh import Mesh
 from tritex.geometry.mesh_io import load_mesh
 from tritex.geometry.mesh import merge
-from tritex.geometry.pieces import piece_labels
+from tritex.transfer.pieces import piece_labels
 from tritex.eval.probe import position_coded
-from tritex.transfer.apply import BakeSettings, MapLookup, SourceAsset, bake, correspondence, prepare_raw, read_frame, transfer_one, transfer_raw
+from tritex.config.settings import Bake
+from tritex.transfer.fmap_field import MapLookup, correspondence
+from tritex.transfer.source_asset import SourceAsset
+from tritex.transfer.bake import bake
+from tritex.transfer.apply import prepare_raw, transfer_one, transfer_raw
+from tritex.geometry.stages import read_frame
 
 # Measured on the bent clownfish (quaternius_fish3, 1374 spectral vertices after refinement), AMD EPYC,
 # 2026-12-17: mean error of the map 0.0065 of the unit box (the registration's images, snapped to the
@@ -118,9 +123,9 @@ def test_a_remeshed_copy_maps_as_well_as_nearest_points(tmp_path):
     save_glb(remeshed, tmp_path / "truth.glb")
     src_files, tgt_files = prepared(tmp_path, "src", spot), prepared(tmp_path, "remesh", remeshed.bare())
     source = SourceAsset.load(src_files[0], src_files[1])
-    transfer_one(None, *tgt_files, tmp_path / "fmap.glb", "fmap", BakeSettings(size=512), source=source)
+    transfer_one(None, *tgt_files, tmp_path / "fmap.glb", "fmap", Bake(size=512), source=source)
     mesh = load_mesh(tgt_files[0])
-    nearest = bake(mesh, lambda p: albedo(source.mesh, *locate(source.mesh.vertices, source.mesh.faces, p)), BakeSettings(size=512))
+    nearest = bake(mesh, lambda p: albedo(source.mesh, *locate(source.mesh.vertices, source.mesh.faces, p)), Bake(size=512))
     export_glb(nearest, tmp_path / "nearest.glb", read_frame(tgt_files[2]))
     scores = {m: evaluate_pair(src_files[0], tmp_path / f"{m}.glb", tgt_files[2], tmp_path / "truth.glb", size=128)["psnr"]
               for m in ("fmap", "nearest")}
@@ -153,7 +158,7 @@ def test_fmap_self_transfer_reproduces_the_texels(tmp_path):
     spot = load_normalized(shared_mesh("quadrupeds/spot_cow.glb"))
     files = prepared(tmp_path, "spot", spot)
     out = tmp_path / "self.glb"
-    transfer_one(None, *files, out, "fmap", BakeSettings(size=512), source=SourceAsset.load(files[0], files[1]),
+    transfer_one(None, *files, out, "fmap", Bake(size=512), source=SourceAsset.load(files[0], files[1]),
                  map_out=tmp_path / "map.h5")
     scores = evaluate_pair(files[0], out, files[2], tmp_path / "spot_raw.glb", size=128)
     assert scores["psnr"] > SELF_PSNR_DB, scores
@@ -254,7 +259,7 @@ def test_a_soup_of_loose_triangles_is_refused_before_any_map_is_fitted(fish, tmp
     # Aligning only: nn goes on in the target's own frame and says why, naming the user's file, not the
     # temporary folder a raw target is prepared in.
     capfd.readouterr()
-    transfer_raw(None, raw, tmp_path / "nn.glb", "nn", BakeSettings(mode="vertex"), source=source, align="auto")
+    transfer_raw(None, raw, tmp_path / "nn.glb", "nn", Bake(mode="vertex"), source=source, align="auto")
     err = capfd.readouterr().err
     assert f"{raw}: cannot align: its largest connected piece covers" in err and "tritex-transfer-" not in err, err
     assert (tmp_path / "nn.glb").is_file()
@@ -283,7 +288,7 @@ def test_no_spectrum_falls_back_to_nn(fish, tmp_path, capfd):
         for key, value in f_in.attrs.items():
             f_out.attrs[key] = value
     out = tmp_path / "fallback.glb"
-    transfer_one(None, tgt_files[0], stripped, tgt_files[2], out, "fmap", BakeSettings(size=128),
+    transfer_one(None, tgt_files[0], stripped, tgt_files[2], out, "fmap", Bake(size=128),
                  source=SourceAsset.load(src_files[0], src_files[1]))
     err = capfd.readouterr().err
     assert "no Laplacian spectrum" in err and "falls back to nn" in err

@@ -71,13 +71,13 @@ def train_inputs(tmp_path_factory):
     """normalize -> simplify -> features for the source and one augmented variant, as the workflow does."""
     from tritex.features import FeatureConfig, extract_features, feature_attrs
     from tritex.features.store import write_features
-    from tritex.geometry.stages import AugmentConfig, augment_file, normalize_file, simplify_file
+    from tritex.geometry.stages import augment_file, normalize_file, simplify_file
     from tritex.features import settings_json as feature_settings_json
 
     tmp = tmp_path_factory.mktemp("faults_train")
     normalize_file(CLOWNFISH, tmp / "n.glb", tmp / "n.json")
     simplify_file(tmp / "n.glb", tmp / "s.glb", 2000)
-    augment_file(tmp / "s.glb", tmp / "a0.glb", tmp / "a0.json", 0, AugmentConfig())
+    augment_file(tmp / "s.glb", tmp / "a0.glb", tmp / "a0.json", 0)
     cfg = FeatureConfig()
     for glb, h5 in ((tmp / "s.glb", tmp / "f0.h5"), (tmp / "a0.glb", tmp / "f1.h5")):
         m = load_mesh(glb)

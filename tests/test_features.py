@@ -23,7 +23,7 @@ from tritex.features import (
     extract_features,
     feature_attrs,
 )
-from tritex.features.fusion import bilinear_cells, render_views, unproject_to_vertices
+from tritex.features.fusion import bilinear_cells, gbuffer_views, unproject_to_vertices
 from tritex.features.geometric import channel_names, geometric_features, vertex_areas, weld
 from tritex.features.pca import PCA, fit_pca, pca_colors
 from tritex.features.store import read_features, write_features
@@ -170,7 +170,7 @@ def test_unprojecting_positions_recovers_vertices(spot):
     """Feature = the hit point: seen vertices get (nearly) their own position back, within a
     fraction of an edge at full resolution and about an edge from a quarter-resolution map."""
     cfg = FeatureConfig(views=8, view_size=96)
-    _, gbs, _ = render_views(spot, cfg)
+    _, gbs, _ = gbuffer_views(spot, cfg)
     edge = spot.to_trimesh().edges_unique_length.mean()
     for step, median, p90 in ((1, 0.25, 0.5), (4, 1.5, 5.0)):
         maps = [gb.points[step // 2 :: step, step // 2 :: step] for gb in gbs]
@@ -192,7 +192,7 @@ def test_multiview_standardised_and_unseen_vertices_copy_neighbours():
     mean, std = _weighted_moments(feats.astype(np.float64), vertex_areas(verts, faces))
     np.testing.assert_allclose(mean, 0, atol=1e-4)
     np.testing.assert_allclose(std[std > 0], 1, atol=1e-4)
-    _, gbs, _ = render_views(mesh, cfg)
+    _, gbs, _ = gbuffer_views(mesh, cfg)
     _, seen = unproject_to_vertices([gb.normal for gb in gbs], gbs, mesh, return_seen=True)
     n_out = len(outer.vertices)
     assert not seen[n_out:].any() and seen[:n_out].all()

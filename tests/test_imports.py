@@ -18,7 +18,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "tritex"
 # Modules the Snakefile imports in any Python that runs Snakemake: standard library, PyYAML and
 # jsonschema only, never numpy, torch or trimesh at import time.
 LIGHT = ("tritex.config.loading", "tritex.config.settings", "tritex.runtime.errors", "tritex.runtime.atomic", "tritex.config.objaverse",
-         "tritex.geometry.gltf_header", "tritex.runtime.snakemake_runner")
+         "tritex.geometry.gltf_header", "tritex.runtime.snakemake_runner", "tritex.transfer.methods", "tritex.model.heads", "tritex.scene.assignment",
+         "tritex.runtime.codeversion")
 HEAVY = ("numpy", "torch", "trimesh", "scipy", "PIL")
 
 
@@ -105,6 +106,23 @@ def test_the_import_graph_is_acyclic():
     graph = {name: imported_modules(name, path) for name, path in MODULES.items()}
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def package_of(module: str) -> str:
+    """`tritex.transfer.fmap_field` -> `tritex.transfer`; the top-level modules (cli, oneshot) stand alone."""
+    parts = module.split(".")
+    return ".".join(parts[:2]) if MODULES[module].name == "__init__.py" or len(parts) > 2 else module
+
+
+def test_the_packages_import_one_way():
+    """Packages by role, in the pipeline's order: no package imports one that imports it back."""
+    graph: dict[str, set[str]] = {}
+    for name, path in MODULES.items():
+        graph.setdefault(package_of(name), set()).update(
+            package_of(m) for m in imported_modules(name, path) if package_of(m) != package_of(name))
+    cycle = find_cycle(graph)
+    assert cycle is None, "packages that import each other: " + " -> ".join(cycle)
+    assert "tritex.transfer" in graph["tritex.report"] and "tritex.report" not in graph["tritex.transfer"]
 
 
 def test_the_cycle_finder_finds_a_cycle():

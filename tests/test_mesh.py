@@ -7,11 +7,11 @@ import pytest
 import trimesh
 
 from conftest import shared_mesh
+from tritex.config.settings import CPU
 from tritex.geometry.mesh_io import load_mesh, save_glb
 from tritex.geometry.provenance import read_record
 from tritex.geometry.mesh import Material, Mesh
 from tritex.geometry.stages import (
-    AugmentConfig,
     augment_file,
     augmentation_transform,
     normalize,
@@ -174,22 +174,22 @@ def test_simplify_passes_small_meshes_through_unchanged(tmp_path):
 
 def test_augment_is_deterministic_and_in_range(tmp_path):
     src = shared_mesh("fish/quaternius_fish3.glb")
-    cfg = AugmentConfig(seed=7)
-    a = augment_file(src, tmp_path / "a.glb", tmp_path / "a.json", 3, cfg)
-    b = augment_file(src, tmp_path / "b.glb", tmp_path / "b.json", 3, cfg)
-    c = augment_file(src, tmp_path / "c.glb", tmp_path / "c.json", 4, cfg)
+    cfg = CPU.augment
+    a = augment_file(src, tmp_path / "a.glb", tmp_path / "a.json", 3, cfg, seed=7)
+    b = augment_file(src, tmp_path / "b.glb", tmp_path / "b.json", 3, cfg, seed=7)
+    c = augment_file(src, tmp_path / "c.glb", tmp_path / "c.json", 4, cfg, seed=7)
     assert np.array_equal(a.vertices, b.vertices)
     assert not np.allclose(a.vertices, c.vertices)
-    assert json.loads((tmp_path / "a.json").read_text())["transform"] == augmentation_transform(3, cfg).tolist()
+    assert json.loads((tmp_path / "a.json").read_text())["transform"] == augmentation_transform(3, cfg, 7).tolist()
     for k in range(20):
-        t = augmentation_transform(k, cfg)[:3, :3]
+        t = augmentation_transform(k, cfg, 7)[:3, :3]
         s = np.linalg.svd(t, compute_uv=False)
         assert 0.5 - 1e-9 <= s.min() and s.max() <= 1.7 + 1e-9
         rot = t / s.mean()
         # |angle| <= 15 deg about each of three axes bounds the total rotation angle.
         angle = np.degrees(np.arccos(np.clip((np.trace(rot) - 1) / 2, -1, 1)))
         assert angle <= 15 * np.sqrt(3) + 1e-6
-    assert not np.allclose(augmentation_transform(0, AugmentConfig(seed=1)), augmentation_transform(0, AugmentConfig(seed=2)))
+    assert not np.allclose(augmentation_transform(0, cfg, 1), augmentation_transform(0, cfg, 2))
 
 
 def test_degenerate_faces_and_unused_vertices_are_cleaned(tmp_path):
@@ -207,3 +207,15 @@ def test_factor_only_material_round_trips(tmp_path):
     save_glb(mesh, tmp_path / "f.glb")
     back = load_mesh(tmp_path / "f.glb")
     assert np.allclose(back.materials[0].factor, [0.5, 0.25, 0.125, 1.0], atol=1 / 255)
+
+
+def test_cli_normalize_writes_its_transform_beside_the_glb_without_being_told(tmp_path, capsys):
+    from tritex.cli import main
+
+    src = shared_mesh("fish/quaternius_fish3.glb")
+    assert main(["normalize", str(src), str(tmp_path / "fish.glb")]) == 0
+    out = capsys.readouterr().out
+    record = json.loads((tmp_path / "fish.json").read_text())
+    assert np.asarray(record["to_original"]).shape == (4, 4) and str(tmp_path / "fish.json") in out, out
+    assert main(["normalize", str(src), str(tmp_path / "fish.json")]) == 1  # the GLB would overwrite its own transform
+    assert "would be one file" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from tritex.config.settings import CPU, PAPER
 from tritex.model import triplane as tp
 from tritex.model.network import (
     ModelConfig,
@@ -10,8 +11,6 @@ from tritex.model.network import (
     TriplaneConv,
     TriTexNet,
     axis_context,
-    cpu_model_config,
-    paper_model_config,
     param_groups,
 )
 
@@ -132,11 +131,11 @@ def test_groupnorm_group_count_is_validated():
 
 
 def test_presets():
-    cpu = cpu_model_config(48)
+    cpu = ModelConfig.from_section(CPU.model, 48)
     assert (cpu.channels, cpu.out_channels, cpu.unet_channels, cpu.groups, cpu.res_blocks) == (32, 12, (32, 64), 8, 6)
-    paper = paper_model_config(2 * 64 + 16)
+    paper = ModelConfig.from_section(PAPER.model, 2 * 64 + 16)
     assert (paper.channels, paper.unet_channels, paper.groups, paper.feature_dims) == (64, (64, 128), 32, 64)
-    assert (cpu.mlp_hidden, paper.mlp_hidden) == (64, 128)  # as the presets say (paper_model_config had 64)
+    assert (cpu.mlp_hidden, paper.mlp_hidden) == (64, 128)  # as the presets say
     assert ModelConfig.from_dict(cpu.to_dict()) == cpu
     net = TriTexNet(cpu)
     assert net.mlp.fc1.in_features == 36

@@ -246,7 +246,7 @@ def test_a_result_stays_known_as_ours_until_someone_edits_it(tmp_path):
     """What a run handed out is recognised by its record, not by the cached transfer behind it, which a
     later run with another method rewrites even when that run then fails."""
     from tritex.runtime.errors import ConfigError
-    from tritex.runtime.oneshot import HANDED_OUT, check_no_foreign_files, record_handed_out
+    from tritex.oneshot import HANDED_OUT, check_no_foreign_files, record_handed_out
 
     result, other = tmp_path / "shark.glb", tmp_path / "clownfish.glb"
     result.write_bytes(b"the fmap result")

@@ -12,7 +12,10 @@ from tritex.geometry.stages import normalize
 from tritex.geometry.mesh_io import load_mesh
 from tritex.eval.probe import SWAP_DISTANCE, decoded, encoded, keypoint_scores, position_coded
 from tritex.render.images import albedo
-from tritex.transfer.apply import BakeSettings, SourceAsset, prepare_raw, read_frame, transfer_one
+from tritex.config.settings import Bake
+from tritex.transfer.source_asset import SourceAsset
+from tritex.transfer.apply import prepare_raw, transfer_one
+from tritex.geometry.stages import read_frame
 
 
 def test_the_code_is_the_position_and_survives_interpolation():
@@ -32,7 +35,7 @@ def test_a_self_transfer_decodes_to_within_one_percent(tmp_path):
     """fmap, baked into a 512^2 texture (8 bits per channel) and read back from the GLB in the target's frame."""
     n_glb, features, frame = prepare_raw(shared_mesh("fish/quaternius_fish3.glb"), tmp_path, 10000, FeatureConfig())
     source = SourceAsset(position_coded(load_mesh(n_glb)), read_features(features), str(features))
-    transfer_one(None, n_glb, features, frame, tmp_path / "out.glb", "fmap", BakeSettings(size=512), "none", source)
+    transfer_one(None, n_glb, features, frame, tmp_path / "out.glb", "fmap", Bake(size=512), "none", source)
     target = load_mesh(n_glb)
     centres = target.vertices[target.faces].mean(axis=1)
     out = load_mesh(tmp_path / "out.glb")  # in the target's original frame

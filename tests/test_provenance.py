@@ -8,7 +8,7 @@ import pytest
 from conftest import shared_mesh
 from tritex.transfer.bake import export_glb, validate_gltf
 from tritex.cli import main
-from tritex.geometry.stages import AugmentConfig, augment_file, normalize_file, simplify_file
+from tritex.geometry.stages import augment_file, normalize_file, simplify_file
 from tritex.geometry.mesh_io import load_mesh
 from tritex.geometry.provenance import check_transfer, make_record, read_record, settings_hash, stamped
 
@@ -63,7 +63,7 @@ def test_every_mesh_stage_records_itself(fish, tmp_path):
     assert read_record(tmp_path / "s2.glb")["stage"] == "simplify"
     assert read_record(tmp_path / "s2.glb")["settings_hash"] != read_record(tmp_path / "s.glb")["settings_hash"]
 
-    augment_file(tmp_path / "s2.glb", tmp_path / "a.glb", tmp_path / "a.json", 0, AugmentConfig())
+    augment_file(tmp_path / "s2.glb", tmp_path / "a.glb", tmp_path / "a.json", 0)
     assert read_record(tmp_path / "a.glb")["stage"] == "augment"
 
 

@@ -18,9 +18,9 @@ def test_readme_matches_the_results_files():
 
 
 def test_check_fails_on_a_hand_edited_figure(tmp_path):
-    readme = (REPO / "README.md").read_text()
+    readme = (REPO / "docs" / "results.md").read_text()  # the measured results moved out of README.md
     m = re.search(r"(<!-- bench:baselines.summary:start -->\n)(.*?)(<!-- bench:baselines.summary:end -->)", readme, re.S)
-    assert m, "README.md has no baselines.summary block"
+    assert m, "docs/results.md has no baselines.summary block"
     edited = readme.replace(m.group(2), m.group(2).replace("|", "| 99.99 |", 1), 1)
     (tmp_path / "README.md").write_text(edited)
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "render_readme.py"), "--check", "--readme", str(tmp_path / "README.md")],
@@ -31,7 +31,8 @@ def test_check_fails_on_a_hand_edited_figure(tmp_path):
 def test_every_results_file_and_quoted_script_is_run_by_run_all():
     run_all = (REPO / "benchmarks" / "run_all.py").read_text()
     scripts = set(re.findall(r'"(bench_\w+\.py)"', run_all))
-    quoted = set(re.findall(r"bench_\w+\.py", (REPO / "README.md").read_text()))
+    docs = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    quoted = set(re.findall(r"bench_\w+\.py", "".join(p.read_text() for p in docs)))
     assert quoted <= scripts, f"README quotes benchmarks run_all.py does not run: {sorted(quoted - scripts)}"
     for path in (REPO / "benchmarks" / "results").glob("*.json"):
         doc = json.loads(path.read_text())
@@ -42,7 +43,7 @@ def test_every_results_file_and_quoted_script_is_run_by_run_all():
 
 
 def test_every_block_names_something_that_renders():
-    readme = (REPO / "README.md").read_text()
+    readme = "".join(p.read_text() for p in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))])
     names = re.findall(r"<!-- bench:([\w.]+):start -->", readme)
     assert len(names) == len(re.findall(r"<!-- bench:[\w.]+:end -->", readme)) and len(names) >= 30
     cluster = (REPO / "docs" / "cluster.md").read_text()  # docs/*.md are rendered too
@@ -54,18 +55,23 @@ def test_every_block_names_something_that_renders():
 
 
 def test_a_benchmark_table_survives_the_results_file(tmp_path, monkeypatch):
-    """write_results keeps a printed table cell for cell, and a --quick run writes outside benchmarks/results."""
-    import common
+    """write_report stores each named table cell for cell as its report shows it, and a --quick run writes
+    outside benchmarks/results."""
+    import reporting
 
     rows = [{"method": "fmap", "pairs": 6, "psnr": 25.2734}, {"method": "nn", "pairs": 6, "psnr": 20.6699}]
-    text = common.table(rows, digits={"psnr": 2})
-    path = common.write_results("demo_test", "## heading\n\n" + text, {"x": 1.5}, quick=True, out_dir=tmp_path)
-    assert path.parent == tmp_path / "results"
+    table = reporting.Table("summary", rows, digits={"psnr": 2})
+    shown = reporting.table([{"item": "cpu", "value": "x"}])  # shown, not stored
+    reporting.write_report(tmp_path, "demo_test", ["## heading\n", table, shown], values={"x": 1.5}, quick=True)
+    path = tmp_path / "results" / "demo_test.json"
     doc = json.loads(path.read_text())
-    assert render_readme.markdown(doc["tables"]["table0"]) + "\n" == text
+    text = table.markdown()
+    assert text.splitlines()[2] == "| fmap | 6 | 25.27 |"
+    assert (tmp_path / "demo_test.md").read_text() == "## heading\n\n" + text + "\n" + shown
+    assert list(doc["tables"]) == ["summary"] and render_readme.markdown(doc["tables"]["summary"]) + "\n" == text
     assert doc["values"] == {"x": 1.5} and doc["source"].startswith("measured by")
     monkeypatch.setenv("TRITEX_BENCH_RESULTS", str(tmp_path / "env"))
-    assert common.write_results("demo_test", text).parent == tmp_path / "env"
+    assert reporting.write_results("demo_test", [table]).parent == tmp_path / "env"
 
 
 def test_a_block_that_mixes_cpu_families_says_so():

@@ -10,13 +10,13 @@ from scipy.ndimage import map_coordinates
 from tritex.render.cameras import Camera, eval_views, fibonacci_views, random_views
 from tritex.geometry.mesh_io import load_mesh
 from tritex.geometry.mesh import Material, Mesh
+from tritex.eval.evaluate import view_set
 from tritex.render.images import (
     RayCaster,
     albedo,
     gbuffer,
     linear_to_srgb,
     preview,
-    render_albedo,
     sample_texture,
     srgb_to_linear,
 )
@@ -103,7 +103,8 @@ def test_sample_texture_bilinear_with_wrap():
 
 def test_gt_render_equals_texture_sampled_at_hits(spot, spot_caster):
     cam = eval_views(96)[2]  # spot faces -Z: the "back" view sees its face
-    image, mask = render_albedo(spot, cam, spot_caster)
+    views = view_set(spot, cameras=[cam])
+    image, mask = views.images[0], views.masks[0]
     gb = gbuffer(spot_caster, cam)
     assert (mask == gb.mask).all() and 0.1 < mask.mean() < 0.6
     assert np.all(image[~mask] == 1.0)
@@ -130,7 +131,8 @@ def test_gt_render_equals_texture_sampled_at_hits(spot, spot_caster):
 def test_vertex_colour_path_on_fish3(fish3):
     assert fish3.colors is not None and fish3.uv is None
     cam = eval_views(96)[1]  # the clownfish's flat side
-    image, mask = render_albedo(fish3, cam)
+    views = view_set(fish3, cameras=[cam])
+    image, mask = views.images[0], views.masks[0]
     gb = gbuffer(fish3, cam)
     assert mask.mean() > 0.05
     face, bary = gb.face[mask], gb.bary[mask]
@@ -145,7 +147,8 @@ def test_vertex_colour_path_on_fish3(fish3):
 
 def test_factor_path_and_per_face_materials():
     mesh = _cube([Material(factor=np.float32([0.5, 0.2, 0.1, 1.0]))])
-    image, mask = render_albedo(mesh, eval_views(64)[4])
+    views = view_set(mesh, cameras=[eval_views(64)[4]])
+    image, mask = views.images[0], views.masks[0]
     assert mask.mean() > 0.2
     expected = np.broadcast_to([0.7354, 0.4845, 0.3492], image[mask].shape)
     np.testing.assert_allclose(image[mask], expected, atol=1e-3)

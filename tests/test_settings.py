@@ -97,12 +97,11 @@ def test_resolve_lays_the_users_sections_over_the_preset():
 
 def test_runtime_classes_take_their_defaults_from_the_tree():
     from tritex.features import FeatureConfig
-    from tritex.geometry.stages import AugmentConfig
-    from tritex.model.network import ModelConfig, cpu_model_config, paper_model_config
+    from tritex.geometry.stages import augment_file
+    from tritex.model.network import ModelConfig
     from tritex.geometry.safe_load import Limits
     from tritex.model.train import TrainConfig
     from tritex.transfer.bake import bake_texture
-    from tritex.transfer.apply import BakeSettings
     from tritex.model.triplane import DEFAULT_PE_FREQUENCIES
 
     train = TrainConfig()
@@ -113,22 +112,27 @@ def test_runtime_classes_take_their_defaults_from_the_tree():
 
     model = ModelConfig(in_channels=2 * 16 + 16)
     assert {k: getattr(model, k) for k in as_dict(CPU.model)} == dataclasses.asdict(CPU.model)
-    for preset, make in ((CPU, cpu_model_config), (PAPER, paper_model_config)):
-        built = make(2 * 16 + 16)
+    for preset in (CPU, PAPER):
+        built = ModelConfig.from_section(preset.model, 2 * 16 + 16)
         assert {k: getattr(built, k) for k in as_dict(preset.model)} == dataclasses.asdict(preset.model)
 
     features = FeatureConfig()
     assert (tuple(features.backends), features.weights, features.views, features.view_size, features.seed) == (
         CPU.features.backend, CPU.features.weights, CPU.features.views, CPU.features.view_size, DEFAULT_SEED)
 
-    augment = AugmentConfig()
-    assert (augment.count, augment.scale_range, augment.rotation_deg, augment.anisotropic) == (
-        CPU.augment.count, CPU.augment.scale, CPU.augment.rotation_deg, CPU.augment.anisotropic)
+    assert {k: inspect.signature(augment_file).parameters[k].default for k in ("cfg", "seed")} == {"cfg": CPU.augment, "seed": DEFAULT_SEED}
 
-    assert dataclasses.asdict(BakeSettings()) == {k: getattr(CPU.bake, k) for k in ("mode", "size", "gutter", "uv_mode")}
     bake_defaults = {k: v.default for k, v in inspect.signature(bake_texture).parameters.items() if k in ("size", "gutter", "uv_mode")}
     assert bake_defaults == {k: getattr(CPU.bake, k) for k in ("size", "gutter", "uv_mode")}
     assert Limits is settings.Limits and Limits() == CPU.limits
+
+    from tritex.transfer.apply import colour_field, transfer_one, transfer_raw
+
+    for fn in (transfer_one, transfer_raw, colour_field):  # the Python API's transfer defaults are the tree's
+        params = inspect.signature(fn).parameters
+        assert {k: params[k].default for k in ("method", "palette")} == {"method": CPU.transfer.method, "palette": CPU.transfer.palette}
+    assert inspect.signature(transfer_one).parameters["align"].default == CPU.transfer.align
+    assert inspect.signature(transfer_one).parameters["settings"].default is CPU.bake
 
 
 # (subcommand, option dest) -> the settings key it mirrors ("seed" and "preset" are top-level keys).
@@ -188,15 +192,45 @@ def test_cli_options_that_mirror_a_setting_have_its_default_and_show_it(option, 
         assert f"default {default}" in action.help, f"tritex {option[0]} --{option[1]}: help does not show the default"
 
 
-def test_cli_options_named_after_a_setting_are_in_the_table():
-    """An option whose help names a settings key (`section.key`) must be checked above."""
+# (subcommand, option dest) -> the settings key whose preset value it takes when not given: these default
+# to None, resolved at run time from the preset (a checkpoint's own, or --preset), and their help shows the cpu value.
+PRESET_MIRRORS = {
+    ("train", "steps"): "train.steps",
+    ("run", "method"): "transfer.method",
+    ("transfer", "method"): "transfer.method",
+    ("transfer", "align"): "transfer.align",
+    ("transfer", "palette"): "transfer.palette",
+    ("features", "backend"): "features.backend",
+}
+
+
+@pytest.mark.parametrize("option, key", sorted(PRESET_MIRRORS.items()), ids=lambda v: "-".join(v) if isinstance(v, tuple) else v)
+def test_cli_options_that_take_the_presets_value_show_it(option, key):
+    action = cli_options()[option]
+    value = tree_default(key)
+    shown = " ".join(value) if isinstance(value, tuple) else str(value)
+    assert action.default is None, f"tritex {option[0]} --{option[1]}: default {action.default!r}, not the preset's"
+    assert f"{shown} for cpu" in action.help, f"tritex {option[0]} --{option[1]}: help does not show the cpu preset's {shown}"
+
+
+def test_cli_options_named_after_a_setting_are_in_the_tables():
+    """An option whose help names a settings key (`section.key`) must be checked above, with no exceptions."""
     named = {opt for opt, action in cli_options().items()
              if action.help and re.search(r"\b(" + "|".join(SECTIONS) + r")\.[a-z_]+", action.help)}
-    # train --steps and run --method default to the preset's value, transfer --method to network (a checkpoint);
-    # features --backend appends, so its default is None and stands for the tree's backends (checked below).
-    exceptions = {("train", "steps"), ("run", "method"), ("transfer", "method"), ("features", "backend")}
-    assert named - exceptions <= set(CLI_MIRRORS)
-    assert f"default: {' '.join(CPU.features.backend)}" in cli_options()[("features", "backend")].help
+    assert named <= set(CLI_MIRRORS) | set(PRESET_MIRRORS), named - set(CLI_MIRRORS) - set(PRESET_MIRRORS)
+
+
+def test_the_schema_and_the_cli_offer_the_tables_choices():
+    """The methods and heads are tables (`tritex.transfer.methods`, `tritex.model.heads`): the schema's enums
+    and the CLI's choices are theirs."""
+    from tritex.model.heads import HEADS
+    from tritex.transfer.methods import ALIGN_MODES, METHODS, PALETTES
+
+    transfer = SCHEMA["properties"]["transfer"]["properties"]
+    assert transfer["method"]["enum"] == list(METHODS) and transfer["compare"]["items"]["enum"] == list(METHODS)
+    assert transfer["align"]["enum"] == list(ALIGN_MODES) and transfer["palette"]["enum"] == list(PALETTES)
+    assert SCHEMA["properties"]["model"]["properties"]["head"]["enum"] == list(HEADS)
+    assert list(cli_options()[("transfer", "method")].choices) == list(METHODS) == list(cli_options()[("run", "method")].choices)
 
 
 @pytest.mark.parametrize("hint", ["INCEPTION_HINT", "CLIP_HINT"])
@@ -206,3 +240,19 @@ def test_weight_hints_name_a_key_the_schema_accepts(hint):
     text = getattr(models, hint)
     section, key = re.search(r"set (\w+): \{(\w+): ", text).groups()
     validate(minimal_config(**{section: {key: "/path"}}))
+
+
+def test_every_option_shows_its_default_in_help():
+    """`tritex COMMAND --help` shows each option's default (a setting's, where it mirrors one)."""
+    from tritex.cli import build_parser
+
+    subs = next(a for a in build_parser()._actions if a.dest == "command").choices
+    for name, sub in subs.items():
+        text = " ".join(sub.format_help().split())
+        for action in sub._actions:
+            if not action.option_strings or action.dest in ("help", "threads") or action.default in (None, False, []):
+                continue
+            value = action.default
+            shown = {str(value)} | ({" ".join(map(str, value)), "-".join(map(str, value))} if isinstance(value, (tuple, list)) else set())
+            assert any(f"default {s}" in text or f"default: {s}" in text for s in shown), f"tritex {name} {action.option_strings[0]}: no default shown"
+    assert "(default: texture)" not in " ".join(subs["transfer"].format_help().split())  # said once, by its own help

@@ -13,11 +13,12 @@ import torch
 from conftest import shared_mesh, tool_env
 from tritex.features import FeatureConfig, extract_features, feature_attrs
 from tritex.features.store import read_features, write_features
-from tritex.geometry.stages import AugmentConfig, augment_file, normalize_file, simplify_file
+from tritex.geometry.stages import augment_file, normalize_file, simplify_file
 from tritex.model.checkpoint import load_checkpoint
 from tritex.model.train import TrainConfig, picture_paths, train
 from tritex.features import settings_json as feature_settings_json
-from tritex.transfer.apply import LoadedModel, load_model, nn_field
+from tritex.transfer.network_field import LoadedModel, load_model
+from tritex.transfer.nn_field import nn_field
 
 MODEL_SECTION = {"channels": 16, "out_channels": 12, "unet_channels": [16, 32], "groups": 4, "mlp_hidden": 32}
 
@@ -30,7 +31,7 @@ def prepare(tmp, rel="fish/quaternius_fish3.glb", variants=1):
     paths, transforms = [], []
     meshes = [(tmp / "s.glb", tmp / "f0.h5")]
     for k in range(variants):
-        augment_file(tmp / "s.glb", tmp / f"a{k}.glb", tmp / f"a{k}.json", k, AugmentConfig())
+        augment_file(tmp / "s.glb", tmp / f"a{k}.glb", tmp / f"a{k}.json", k)
         meshes.append((tmp / f"a{k}.glb", tmp / f"f{k + 1}.h5"))
         transforms.append(tmp / f"a{k}.json")
     from tritex.geometry.mesh_io import load_mesh
@@ -142,7 +143,7 @@ def self_transfer_psnr(model_path, mesh_path, features_path, source=None) -> flo
     """PSNR of a model's field on its own source, at the hit pixels of views it was not trained on."""
     from tritex.geometry.mesh_io import load_mesh
     from tritex.model.train import build_view_bank
-    from tritex.transfer.apply import network_field
+    from tritex.transfer.network_field import network_field
 
     bank = build_view_bank(load_mesh(mesh_path), 8, 64, seed=99)
     field = network_field(load_model(model_path, "cpu"), read_features(features_path), source=source)
@@ -154,7 +155,8 @@ def self_transfer_psnr(model_path, mesh_path, features_path, source=None) -> flo
 def test_source_point_head_copies_the_source(prepared):
     """Trained on the source and a preprocessing variant (scaled and rotated: the head must undo it to
     find the source point), the head reproduces the source on self-transfer with the source's texels."""
-    from tritex.transfer.apply import SourceAsset, source_point_colours
+    from tritex.transfer.source_asset import SourceAsset
+    from tritex.transfer.network_field import source_point_colours
 
     tmp, paths, transforms = prepared
     # 1000 steps, on the flat part of the curve. The score depends on the CPU's kernels: in fp32 it was

@@ -17,7 +17,9 @@ from tritex.runtime.errors import MeshError
 from tritex.geometry.mesh_io import load_mesh
 from tritex.geometry.stages import normalize_file, simplify_file
 from tritex.model.train import train
-from tritex.transfer.apply import BakeSettings, load_model, transfer_one, transfer_raw
+from tritex.config.settings import Bake
+from tritex.transfer.network_field import load_model
+from tritex.transfer.apply import transfer_one, transfer_raw
 
 SELF_PSNR_DB = 20.0  # 300 steps at R = 32 without augmentation, measured about 24-27 dB
 
@@ -35,12 +37,12 @@ def model(tmp_path_factory):
 def test_self_transfer_reproduces_the_source(model):
     tmp, m = model
     out = tmp / "self.glb"
-    transfer_one(m, tmp / "n.glb", tmp / "f0.h5", tmp / "n.json", out, "network", BakeSettings(size=256))
+    transfer_one(m, tmp / "n.glb", tmp / "f0.h5", tmp / "n.json", out, "network", Bake(size=256), palette="none", align="none")
     src = shared_mesh("fish/quaternius_fish3.glb")
     net = evaluate_pair(tmp / "n.glb", out, tmp / "n.json", src, size=128)
     assert net["psnr"] > SELF_PSNR_DB, net
     nn_out = tmp / "self_nn.glb"
-    transfer_one(m, tmp / "n.glb", tmp / "f0.h5", tmp / "n.json", nn_out, "nn", BakeSettings(size=256))
+    transfer_one(m, tmp / "n.glb", tmp / "f0.h5", tmp / "n.json", nn_out, "nn", Bake(size=256), palette="none", align="none")
     nn = evaluate_pair(tmp / "n.glb", nn_out, tmp / "n.json", src, size=128)
     assert nn["psnr"] > SELF_PSNR_DB, nn
     # Not a constant colour: the result carries the source's palette.
@@ -61,7 +63,7 @@ def test_frame_round_trip_restores_original_vertices(model, tmp_path, mode):
     write_features(tmp_path / "f.h5", extract_features(simplified, cfg), simplified.vertices, simplified.faces,
                    feature_attrs(cfg) | {"settings": feature_settings_json(cfg)})
     out = tmp_path / "out.glb"
-    transfer_one(m, tmp_path / "n.glb", tmp_path / "f.h5", tmp_path / "n.json", out, "network", BakeSettings(mode=mode, size=128))
+    transfer_one(m, tmp_path / "n.glb", tmp_path / "f.h5", tmp_path / "n.json", out, "network", Bake(mode=mode, size=128), palette="none", align="none")
     original = load_mesh(src).vertices
     result = trimesh.load(out, force="mesh")
     dist, _ = cKDTree(original).query(result.vertices)
@@ -84,7 +86,7 @@ def test_features_from_another_backend_are_refused(model, tmp_path):
     f = read_features(tmp / "f0.h5")
     write_features(tmp_path / "other.h5", f.features, f.vertices, f.faces, {**f.attrs, "backend": "multiview"})
     with pytest.raises(MeshError, match="backend"):
-        transfer_one(m, tmp / "n.glb", tmp_path / "other.h5", tmp / "n.json", tmp_path / "x.glb")
+        transfer_one(m, tmp / "n.glb", tmp_path / "other.h5", tmp / "n.json", tmp_path / "x.glb", "network", align="none")
     assert not (tmp_path / "x.glb").exists()
 
 
@@ -92,7 +94,7 @@ def test_raw_target_runs_the_whole_chain(model, tmp_path):
     _, m = model
     src = shared_mesh("fish/quaternius_fish2.glb")
     out = tmp_path / "fish2.glb"
-    baked = transfer_raw(m, src, out, "nn", BakeSettings(size=128))
+    baked = transfer_raw(m, src, out, "nn", Bake(size=128), palette="none", align="none")
     assert baked.has_texture
     scene = trimesh.load(out)
     assert len(scene.geometry) == 1
@@ -100,7 +102,7 @@ def test_raw_target_runs_the_whole_chain(model, tmp_path):
 
 
 def test_source_palette_is_exact_for_flat_colours_and_absent_for_textures():
-    from tritex.transfer.apply import source_palette
+    from tritex.transfer.palette import source_palette
 
     rng = np.random.default_rng(0)
     flat = np.array([[1.0, 0.5, 0.0], [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]])[rng.integers(3, size=5000)]
@@ -112,7 +114,8 @@ def test_source_palette_is_exact_for_flat_colours_and_absent_for_textures():
 
 def test_palette_transfer_uses_only_source_colours(model):
     from tritex.features.store import read_features
-    from tritex.transfer.apply import colour_field, source_palette
+    from tritex.transfer.apply import colour_field
+    from tritex.transfer.palette import source_palette
 
     tmp, m = model
     features = read_features(tmp / "f0.h5")
@@ -135,13 +138,13 @@ def test_cli_transfer_snaps_by_the_models_preset(model, tmp_path):
     """By hand, `tritex transfer` gives what the workflow gives: the cpu preset snaps a flat-coloured source."""
     from tritex.cli import main
     from tritex.render.images import linear_to_srgb
-    from tritex.transfer.apply import source_palette
+    from tritex.transfer.palette import source_palette
 
     tmp, m = model
     palette = source_palette(m.checkpoint["nn"]["colors"])
     assert palette is not None and len(palette) <= 8  # the clownfish has a handful of flat colours
     common = [str(tmp / "n.glb")]
-    flags = ["--features", str(tmp / "f0.h5"), "--frame", str(tmp / "n.json"), "--bake-mode", "vertex"]
+    flags = ["--features", str(tmp / "f0.h5"), "--frame", str(tmp / "n.json"), "--bake-mode", "vertex", "--method", "network"]
     colours = {}
     for label, extra in (("default", []), ("none", ["--palette", "none"])):
         out = tmp_path / f"{label}.glb"
@@ -151,3 +154,17 @@ def test_cli_transfer_snaps_by_the_models_preset(model, tmp_path):
     # 8-bit linear storage costs up to a few sRGB levels in the darks.
     assert off_palette(colours["default"]) < 0.03
     assert off_palette(colours["none"]) > 0.1
+
+
+def test_cli_transfer_takes_the_presets_method(model, tmp_path, capsys):
+    """Without --method, a transfer runs the preset's transfer.method (fmap for cpu), as the workflow would:
+    from a checkpoint alone that method cannot run, and the error says which method and what it lacks."""
+    from tritex.cli import main
+
+    tmp, _ = model
+    out = tmp_path / "x.glb"
+    assert main(["transfer", str(tmp / "m.pt"), str(tmp / "n.glb"), str(out), "--features", str(tmp / "f0.h5"),
+                 "--frame", str(tmp / "n.json")]) == 1
+    err = capsys.readouterr().err
+    assert "--method fmap (the preset's transfer.method) needs the source's normalized mesh and feature file" in err, err
+    assert "--method network" in err and not out.exists()

@@ -201,7 +201,7 @@ def test_a_tiny_checkpoint_loads():
     """The control for the hostile ones below: the same generator, unchanged, gives a model."""
     import tempfile
 
-    from tritex.transfer.apply import load_model
+    from tritex.transfer.network_field import load_model
 
     with tempfile.TemporaryDirectory() as tmp:
         model = load_model(tiny_checkpoint(Path(tmp) / "tiny.pt"), "cpu")

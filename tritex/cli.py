@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from tritex import __version__
 from tritex.config.settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, PRESETS
+from tritex.transfer.methods import ALIGN_MODES, METHODS, NAMES, PALETTES
 
 LIM, AUG, FEAT, TRI, BAKE, EVAL = CPU.limits, CPU.augment, CPU.features, CPU.triplane, CPU.bake, CPU.evaluation
 
@@ -24,7 +26,7 @@ def command(name: str, help: str):
 
 
 def _set_threads(threads: int | None) -> None:
-    """The job's threads for BLAS/OpenMP and torch, and OpenMP's passive wait, before torch is imported."""
+    """The job's threads for BLAS/OpenMP and torch, and OpenMP's wait policy (`tritex.runtime.threads`), before torch is imported."""
     from tritex.runtime.threads import configure
 
     configure(threads)
@@ -34,7 +36,8 @@ def _set_threads(threads: int | None) -> None:
 def _normalize(p):
     p.add_argument("mesh", help="input mesh (GLB/glTF, OBJ, PLY, OFF)")
     p.add_argument("out", help="output GLB in the normalized frame")
-    p.add_argument("--transform", required=True, help="output JSON with the frame change and its inverse")
+    p.add_argument("--transform", help="output JSON with the frame change and its inverse (default: OUT with .json "
+                                        "in place of .glb, beside it)")
     p.add_argument("--rotate", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
                    help="rotation in degrees about X, Y, Z applied before centring")
     p.add_argument("--require-appearance", action="store_true", help="fail if the mesh has no colour (sources)")
@@ -58,8 +61,12 @@ def _normalize(p):
 
         limits = Limits(a.max_faces, a.max_texture_size, a.max_file_mb, a.on_exceed, a.max_texture_pixels, a.max_images,
                         a.max_instanced_faces)
-        r = normalize_file(a.mesh, a.out, a.transform, a.rotate, a.require_appearance, limits=limits)
-        print(f"normalized {display_path(a.mesh)}: {len(r.mesh.vertices)} vertices, {len(r.mesh.faces)} faces -> {display_path(a.out)}")
+        transform = a.transform or str(Path(a.out).with_suffix(".json"))
+        if Path(transform).resolve() == Path(a.out).resolve():
+            raise ValueError(f"{a.out}: the output GLB and its transform JSON would be one file; name the GLB .glb or give --transform")
+        r = normalize_file(a.mesh, a.out, transform, a.rotate, a.require_appearance, limits=limits)
+        print(f"normalized {display_path(a.mesh)}: {len(r.mesh.vertices)} vertices, {len(r.mesh.faces)} faces -> {display_path(a.out)}, "
+              f"transform -> {display_path(transform)}")
 
     return run
 
@@ -94,10 +101,11 @@ def _augment(p):
                    help="draw a separate scale per axis (augment.anisotropic)")
 
     def run(a):
-        from tritex.geometry.stages import AugmentConfig, augment_file
+        from tritex.config.settings import Augment
+        from tritex.geometry.stages import augment_file
 
-        cfg = AugmentConfig(scale_range=tuple(a.scale), rotation_deg=a.rotation, anisotropic=a.anisotropic, seed=a.seed)
-        augment_file(a.mesh, a.out, a.transform, a.index, cfg)
+        cfg = Augment(count=AUG.count, scale=tuple(a.scale), rotation_deg=a.rotation, anisotropic=a.anisotropic)
+        augment_file(a.mesh, a.out, a.transform, a.index, cfg, a.seed)
         print(f"augmented {a.mesh} variant {a.index} -> {a.out}")
 
     return run
@@ -133,12 +141,12 @@ def _features(p):
     p.add_argument("mesh", help="mesh (normally the simplified one)")
     p.add_argument("out", help="output HDF5 file")
     p.add_argument("--backend", action="append", default=None,
-                   help=f"feature backend; repeat to concatenate (features.backend, default: {' '.join(FEAT.backend)})")
+                   help=f"feature backend; repeat to concatenate (features.backend, default: the preset's, {' '.join(FEAT.backend)} for cpu)")
     p.add_argument("--weights", action="append", metavar="KEY=DIR", help="local weights directory, e.g. dino=/models/dinov2-small")
     p.add_argument("--views", type=int, default=FEAT.views, help=f"views for the multi-view backends (features.views, default {FEAT.views})")
     p.add_argument("--view-size", type=int, default=FEAT.view_size, help=f"(features.view_size, default {FEAT.view_size})")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"(seed, default {DEFAULT_SEED})")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--device", default="auto", help="torch device: auto (CUDA when there is one), cpu or cuda[:N]")
 
     def run(a):
         from tritex.features import FeatureConfig, extract_to_file
@@ -158,7 +166,7 @@ def _features(p):
 def _feature_picture(p):
     p.add_argument("features", help="HDF5 feature file")
     p.add_argument("out", help="output PNG")
-    p.add_argument("--size", type=int, default=256)
+    p.add_argument("--size", type=int, default=256, help="picture side in pixels")
 
     def run(a):
         from tritex.report.gallery import feature_picture
@@ -205,8 +213,8 @@ def _train(p):
     def run(a):
         from tritex.config.loading import deep_merge, resolve
         from tritex.runtime.threads import apply_torch
+        from tritex.model.heads import head
         from tritex.model.train import TrainConfig, train
-
 
         overrides = {}
         for text in a.settings:
@@ -222,7 +230,7 @@ def _train(p):
             cfg.appearance_loss = "none"
         if a.no_augment:
             cfg.augment = False
-        if not cfg.use_mse and cfg.appearance_weight == 0 and resolved["model"]["head"] == "colour":
+        if not cfg.use_mse and cfg.appearance_weight == 0 and head(resolved["model"]["head"]).trains_on_colours:
             raise ValueError("nothing to train: both MSE and L_app are off")
         apply_torch(a.threads)
         train(a.source, a.features, a.transforms, a.out, cfg, resolved["model"], a.normalization, a.preset,
@@ -242,42 +250,53 @@ def _transfer(p):
                    help="more targets for the same source (loaded once); repeatable")
     p.add_argument("--features", help="the target's feature file (prepared target; needs --frame)")
     p.add_argument("--frame", help="the target's normalization JSON, to map the result back to its original frame")
-    p.add_argument("--method", default="network", choices=["network", "nn", "fmap"],
-                   help="colour field (default network, for a MODEL checkpoint; the workflow passes transfer.method)")
+    p.add_argument("--method", choices=NAMES,
+                   help=f"colour field (transfer.method; default: the preset's, {CPU.transfer.method} for cpu: "
+                        + "; ".join(f"{m.name}: {m.summary}" for m in METHODS.values()) + ")")
     p.add_argument("--source-mesh", help="the source's normalized textured GLB (when MODEL is a checkpoint)")
     p.add_argument("--source-features", help="the source's feature file: needed by fmap, nn without a model, and --align auto")
-    p.add_argument("--align", choices=["auto", "none"],
-                   help="auto: align the target to the source's frame first (network, nn); default auto when "
-                        "--source-features is given, else none")
+    p.add_argument("--align", choices=ALIGN_MODES,
+                   help=f"auto: align the target to the source's frame first ({', '.join(m.name for m in METHODS.values() if m.aligns)}); "
+                        f"transfer.align, default: the preset's ({CPU.transfer.align} for cpu) when --source-features is given, else none")
     p.add_argument("--map", dest="map_in", help="a saved correspondence (`tritex correspond`) to use instead of computing one")
     p.add_argument("--map-out", help="save the correspondence computed here (prepared targets)")
-    p.add_argument("--palette", choices=["source", "none"],
-                   help="source: snap the network's colours to a flat-coloured source's own colours; "
-                        "none: keep them as regressed (default: the model's preset)")
+    p.add_argument("--palette", choices=PALETTES,
+                   help="source: snap the network's colours to a flat-coloured source's own colours; none: keep them "
+                        f"as regressed (transfer.palette, default: the preset's, {CPU.transfer.palette} for cpu)")
     p.add_argument("--preset", default=DEFAULT_PRESET, choices=list(PRESETS),
-                   help=f"simplification budget for raw targets without a model (default {DEFAULT_PRESET})")
+                   help=f"the preset whose transfer defaults and simplification budget apply, when MODEL is not a "
+                        f"checkpoint (which records its own; default {DEFAULT_PRESET})")
     p.add_argument("--bake-mode", default=BAKE.mode, choices=["texture", "vertex"], help=f"(bake.mode, default {BAKE.mode})")
     p.add_argument("--bake-size", type=int, default=BAKE.size, help=f"(bake.size, default {BAKE.size})")
     p.add_argument("--gutter", type=int, default=BAKE.gutter, help=f"(bake.gutter, default {BAKE.gutter})")
     p.add_argument("--uv-mode", default=BAKE.uv_mode, choices=["auto", "own", "xatlas"], help=f"(bake.uv_mode, default {BAKE.uv_mode})")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--device", default="auto", help="torch device: auto (CUDA when there is one), cpu or cuda[:N]")
 
     def run(a):
-        from tritex.transfer.apply import BakeSettings, SourceAsset, load_model, preset_palette, transfer_one, transfer_raw
+        from tritex.config.loading import resolve
+        from tritex.config.settings import Bake
+        from tritex.transfer.apply import transfer_one, transfer_raw
+        from tritex.transfer.network_field import load_model
+        from tritex.transfer.source_asset import SourceAsset
 
         is_checkpoint = a.model.endswith(".pt")
         model = load_model(a.model, a.device) if is_checkpoint else None
-        if model is None and a.method == "network":
-            raise ValueError(f"{a.model}: --method network needs a model checkpoint (.pt)")
+        preset = resolve({"preset": model.checkpoint.get("preset", a.preset) if model is not None else a.preset})["transfer"]
+        from_preset, a.method = a.method is None, a.method or preset["method"]
         source_mesh = a.source_mesh or (None if is_checkpoint else a.model)
-        if (a.method == "fmap" or model is None) and not (source_mesh and a.source_features):
-            raise ValueError(f"--method {a.method} needs the source's normalized GLB and --source-features")
-        source = SourceAsset.load(source_mesh, a.source_features) if source_mesh and a.source_features else None
-        align = a.align or ("auto" if a.source_features else "none")
+        has_source = bool(source_mesh and a.source_features)
+        lacks = METHODS[a.method].missing(model is not None, has_source)
+        if lacks:
+            given = "a checkpoint" if model is not None else f"{a.model} (not a .pt checkpoint)"
+            other = "; or --method network to colour from the checkpoint alone" if model is not None else ""
+            raise ValueError(f"--method {a.method}{' (the preset' + chr(39) + 's transfer.method)' if from_preset else ''} needs "
+                             f"{lacks}, got {given}: give the source's normalized GLB and --source-features{other}")
+        source = SourceAsset.load(source_mesh, a.source_features) if has_source else None
+        align = a.align or (preset["align"] if a.source_features else "none")
         if align == "auto" and source is None:
             raise ValueError("--align auto needs the source's files (--source-mesh with a checkpoint, and --source-features)")
-        settings = BakeSettings(mode=a.bake_mode, size=a.bake_size, gutter=a.gutter, uv_mode=a.uv_mode)
-        a.palette = a.palette or (preset_palette(model) if model is not None else "none")
+        settings = Bake(mode=a.bake_mode, size=a.bake_size, gutter=a.gutter, uv_mode=a.uv_mode)
+        a.palette = a.palette or preset["palette"]
         if a.features:
             if a.also:
                 raise ValueError("--also works with raw targets only; prepared targets run one per call")
@@ -301,7 +320,7 @@ def _correspond(p):
     def run(a):
         from tritex.transfer.correspond import write_map
         from tritex.features.store import read_features
-        from tritex.transfer.apply import correspondence
+        from tritex.transfer.fmap_field import correspondence
 
         dense = correspondence(read_features(a.source_features), read_features(a.target_features),
                                a.source_features, a.target_features)
@@ -320,7 +339,7 @@ def _map_picture(p):
     p.add_argument("target_features", help="the target's feature file")
     p.add_argument("map", help="the map file")
     p.add_argument("out", help="output PNG")
-    p.add_argument("--size", type=int, default=256)
+    p.add_argument("--size", type=int, default=256, help="picture side in pixels")
 
     def run(a):
         from tritex.report.gallery import map_picture
@@ -336,14 +355,14 @@ def _run(p):
     p.add_argument("--source", required=True, help="the textured source mesh")
     p.add_argument("--target", nargs="+", required=True, help="one or more target meshes")
     p.add_argument("--out", required=True, help="output directory: DIR/<target stem>.glb, caches in DIR/results")
-    p.add_argument("--method", choices=["network", "nn", "fmap"],
+    p.add_argument("--method", choices=NAMES,
                    help=f"colour field (transfer.method; default: the preset's, {CPU.transfer.method} for cpu)")
     p.add_argument("--preset", default=DEFAULT_PRESET, choices=list(PRESETS), help=f"(default {DEFAULT_PRESET})")
-    p.add_argument("--cores", type=int, default=2)
+    p.add_argument("--cores", type=int, default=2, help="CPU cores for the Snakemake run")
     p.add_argument("--settings", default="{}", help='JSON of config sections to override, e.g. \'{"train": {"steps": 500}}\'')
 
     def run(a):
-        from tritex.runtime.oneshot import run as run_oneshot
+        from tritex.oneshot import run as run_oneshot
 
         for path in run_oneshot(a.source, a.target, a.out, a.method, a.preset, a.cores, overrides=_settings(a.settings)):
             print(path)
@@ -355,8 +374,8 @@ def _run(p):
 def _sheet(p):
     p.add_argument("mesh")
     p.add_argument("out")
-    p.add_argument("--size", type=int, default=256)
-    p.add_argument("--views", type=int, default=4)
+    p.add_argument("--size", type=int, default=256, help="side of each view in pixels")
+    p.add_argument("--views", type=int, default=4, help="views around the mesh")
 
     def run(a):
         from tritex.report.gallery import asset_sheet
@@ -470,7 +489,7 @@ def _scene_assemble(p):
 def _scene_picture(p):
     p.add_argument("scene")
     p.add_argument("out")
-    p.add_argument("--size", type=int, default=384)
+    p.add_argument("--size", type=int, default=384, help="side of each view in pixels")
 
     def run(a):
         from tritex.report.gallery import scene_views
@@ -493,7 +512,7 @@ def _evaluate_pair(p):
     p.add_argument("--size", type=int, default=EVAL.size, help=f"render size (evaluation.size, default {EVAL.size})")
     p.add_argument("--inception", default=EVAL.inception_weights, help="InceptionV3 weights file for SIFID (evaluation.inception_weights)")
     p.add_argument("--clip", default=EVAL.clip_weights, help="local CLIP model directory (evaluation.clip_weights)")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--device", default="auto", help="torch device: auto (CUDA when there is one), cpu or cuda[:N]")
 
     def run(a):
         from tritex.eval.evaluate import evaluate_pair
@@ -562,6 +581,16 @@ def _make_benchmark(p):
     return run
 
 
+class _DefaultsShown(argparse.HelpFormatter):
+    """--help shows every option's default (the settings tree's, where it mirrors a setting), unless its help says it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or not action.option_strings or action.default in (None, False, argparse.SUPPRESS, []):
+            return text
+        return f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tritex",
@@ -570,7 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"tritex {__version__}")
     subs = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (help_text, fn) in COMMANDS.items():
-        sub = subs.add_parser(name, help=help_text, description=help_text)
+        sub = subs.add_parser(name, help=help_text, description=help_text, formatter_class=_DefaultsShown)
         sub.add_argument("--threads", type=int, default=None, help="CPU threads for torch (Snakemake passes {threads})")
         sub.set_defaults(run=fn(sub))
     return parser

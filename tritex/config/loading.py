@@ -7,13 +7,11 @@ this module in any Python that runs Snakemake (including `--sdm conda` base envi
 from __future__ import annotations
 
 import copy
-import fnmatch
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from tritex.runtime.errors import ConfigError, schema_message, short_repr
 from tritex.runtime.expansion import expanded_values
-from tritex.geometry.gltf_header import glob_matches_a_node, mesh_node_names, read_header
 from tritex.config.objaverse import is_objaverse, objaverse_uid, resolve_asset_path
 from tritex.config.settings import DEFAULT_PRESET, DEFAULT_SEED, SECTIONS, as_dict
 from tritex.config.settings import PRESETS as SETTINGS_PRESETS
@@ -140,52 +138,6 @@ def asset_table(config: dict, base_dir: Path | str = ".", check_files: bool = Tr
         if missing:
             raise ConfigError(f"config.yaml: missing asset files: {', '.join(missing)}")
     return table
-
-
-def scene_assignments(config: dict) -> dict[str, list[tuple[str, str, str]]]:
-    """Per scene, its (glob, category, source) rules; unknown category/source is a config error."""
-    out = {}
-    categories = config.get("categories") or {}
-    for scene, spec in (config.get("scenes") or {}).items():
-        rules = []
-        for pattern, target in (spec.get("assign") or {}).items():
-            if "/" not in target:
-                raise ConfigError(f"config.yaml: key 'scenes.{scene}.assign.{pattern}': expected 'category/source', got {target!r}")
-            cat, src = target.split("/", 1)
-            if cat not in categories:
-                raise ConfigError(f"config.yaml: key 'scenes.{scene}.assign.{pattern}': unknown category {cat!r}")
-            if src not in (categories[cat].get("sources") or {}):
-                raise ConfigError(f"config.yaml: key 'scenes.{scene}.assign.{pattern}': {src!r} is not a source of category {cat!r}")
-            rules.append((pattern, cat, src))
-        out[scene] = rules
-    return out
-
-
-def unmatched_scene_globs(config: dict, assignments: dict) -> list[str]:
-    """A warning for every scene glob that matches no mesh node of its glTF/GLB file (header only).
-
-    A warning, not an error: the scene is still stylized for the globs that do match.
-    """
-    out = []
-    for scene, rules in assignments.items():
-        path = config["scenes"][scene]["file"]
-        header = read_header(path)
-        if not header:
-            continue  # other formats, or a file the scene_plan job will report
-        names = mesh_node_names(header)
-        shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
-        for pattern, _, _ in rules:
-            if not glob_matches_a_node(pattern, names):
-                out.append(f"config.yaml: key 'scenes.{scene}.assign.{pattern}': the glob matches no mesh node of {path} (mesh nodes: {shown or 'none'})")
-    return out
-
-
-def match_assignment(node_name: str, rules) -> tuple[str, str] | None:
-    """First (category, source) whose glob matches a scene node name."""
-    for pattern, cat, src in rules:
-        if fnmatch.fnmatchcase(node_name, pattern):
-            return cat, src
-    return None
 
 
 # Values a config may hold once its YAML aliases are expanded: an anchor that names another alias,

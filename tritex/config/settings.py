@@ -3,8 +3,9 @@
 One frozen dataclass per config section; `Settings` holds one of each. The presets are
 instances of the tree: `CPU` is the defaults (sized for two CPU cores), `PAPER` is written as
 its differences from `CPU`. `tritex.config.loading` turns them into the dicts a user's config.yaml is laid
-over, the runtime classes (TrainConfig, ModelConfig, FeatureConfig, AugmentConfig, Limits,
-BakeSettings) take their defaults from here, the CLI shows them in its help, and a test holds
+over. The sections that need nothing more are used as they are (`Bake` by transfer, `Augment` by
+the augment stage, `Limits` by safe loading); the runtime classes that add structural fields
+(TrainConfig, ModelConfig, FeatureConfig) take their defaults from here; the CLI shows them in its help, and a test holds
 `workflow/schemas/config.schema.yaml` to the same keys, types and defaults.
 
 Standard library only: the Snakefile imports this (through `tritex.config.loading`) in any Python that

@@ -29,7 +29,7 @@ class ViewSet:
     points: list[np.ndarray]  # per view, (M_i, 3) points of the masked pixels
 
 
-def render_views(mesh: Mesh, size: int = 256, cameras=None) -> ViewSet:
+def view_set(mesh: Mesh, size: int = 256, cameras=None) -> ViewSet:
     cameras = eval_views(size) if cameras is None else cameras
     caster = RayCaster(mesh)
     images, masks, points = [], [], []
@@ -77,7 +77,7 @@ def score(pred: np.ndarray, gt: np.ndarray, masks: np.ndarray, source_images=Non
 
 def evaluate_field(gt_mesh: Mesh, color_fn, size: int = 256, source_views: ViewSet | None = None) -> dict:
     """Score a colour field against a textured ground truth from the 10 evaluation views."""
-    views = render_views(gt_mesh, size)
+    views = view_set(gt_mesh, size)
     pred = field_images(views, color_fn)
     if source_views is None:
         return score(pred, views.images, views.masks)
@@ -112,8 +112,8 @@ def evaluate_pair(
     """
     from tritex.geometry.mesh_io import load_mesh
 
-    source = render_views(load_mesh(source_glb), size)
-    result = render_views(in_frame(load_mesh(result_glb), frame_json), size)
+    source = view_set(load_mesh(source_glb), size)
+    result = view_set(in_frame(load_mesh(result_glb), frame_json), size)
     p, pm = pooled(result.images, result.masks)
     s, sm = pooled(source.images, source.masks)
     row = {"hist_to_source": lab_histogram_distance(p, pm, s, sm)}
@@ -128,7 +128,7 @@ def evaluate_pair(
         clip = load_clip(clip_weights, device=device)
         row["clip"] = clip_similarity_views(list(source.images), list(result.images), clip, list(source.masks), list(result.masks))
     if gt_glb:
-        gt = render_views(in_frame(load_mesh(gt_glb), frame_json), size)
+        gt = view_set(in_frame(load_mesh(gt_glb), frame_json), size)
         # GT metrics compare the result's colours on the ground truth's pixels: same geometry, same cameras.
         both = gt.masks & result.masks
         row |= score(result.images, gt.images, both)

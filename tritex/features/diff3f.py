@@ -25,7 +25,7 @@ import torch
 from PIL import Image
 
 from tritex.features.weights import weights_dir
-from tritex.features.fusion import disparity_image, normal_image, render_views, unproject_to_vertices
+from tritex.features.fusion import disparity_image, normal_image, gbuffer_views, unproject_to_vertices
 from tritex.runtime.progress import stage_bar
 from tritex.features.dino import load_dino, patch_features, torch_dtype
 
@@ -122,7 +122,7 @@ def diff3f_features(mesh, cfg, return_images: bool = False):
     """(V, C_sd + C_dino) float32 Diff3F features; with `return_images` also the generated views."""
     pipe = load_pipeline(cfg)
     dino = load_dino(weights_dir(cfg, "dino", "diff3f"), cfg.device)
-    cams, gbs, radius = render_views(mesh, cfg, size=cfg.diff3f_size)
+    cams, gbs, radius = gbuffer_views(mesh, cfg, size=cfg.diff3f_size)
     maps, images = [], []
     for i, (cam, gb) in enumerate(stage_bar(zip(cams, gbs), "diff3f views", total=len(cams))):
         depth = np.repeat(disparity_image(gb, cam, radius)[..., None], 3, axis=-1)

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from tritex.features.weights import weights_dir
-from tritex.features.fusion import disparity_image, render_views, shaded_image, unproject_to_vertices
+from tritex.features.fusion import disparity_image, gbuffer_views, shaded_image, unproject_to_vertices
 from tritex.runtime.progress import stage_bar
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -61,7 +61,7 @@ def patch_features(model, images, size: int) -> torch.Tensor:
 def dino_features(mesh, cfg) -> np.ndarray:
     """(V, hidden) float32 DINOv2 features of `mesh`'s untextured views."""
     model = load_dino(weights_dir(cfg, "dino", "dino"), cfg.device)
-    cams, gbs, radius = render_views(mesh, cfg)
+    cams, gbs, radius = gbuffer_views(mesh, cfg)
     maps = []
     for start in stage_bar(range(0, len(cams), cfg.batch_size), "dino view batches"):
         batch = list(zip(cams[start : start + cfg.batch_size], gbs[start : start + cfg.batch_size]))

@@ -37,7 +37,7 @@ def view_cameras(vertices: np.ndarray, n: int, size: int, seed: int = 0, fov_deg
     return [replace(c, position=c.position + centre, target=centre) for c in cams], centre, radius
 
 
-def render_views(mesh, cfg, size: int | None = None):
+def gbuffer_views(mesh, cfg, size: int | None = None):
     """(cameras, G-buffers, bounding radius) of `cfg.views` views of `mesh`'s bare geometry."""
     cams, _, radius = view_cameras(
         mesh.vertices, cfg.views, size or cfg.view_size, cfg.seed, cfg.fov_deg, cfg.view_margin

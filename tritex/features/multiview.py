@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from tritex.features.fusion import camera_normals, disparity_image, render_views, shaded_image, unproject_to_vertices
+from tritex.features.fusion import camera_normals, disparity_image, gbuffer_views, shaded_image, unproject_to_vertices
 from tritex.features.geometric import standardize, vertex_areas
 from tritex.runtime.progress import stage_bar
 
@@ -68,7 +68,7 @@ def view_descriptors(gb, camera, radius: float, sigmas) -> np.ndarray:
 
 def multiview_features(mesh, cfg) -> np.ndarray:
     """(V, 8 * len(cfg.filter_sigmas)) float32 standardised multi-view filter features."""
-    cams, gbs, radius = render_views(mesh, cfg)
+    cams, gbs, radius = gbuffer_views(mesh, cfg)
     sigmas = [s * cfg.view_size / 224 for s in cfg.filter_sigmas]
     maps = [view_descriptors(gb, cam, radius, sigmas) for gb, cam in stage_bar(zip(gbs, cams), "multiview views", total=len(cams))]
     feats = unproject_to_vertices(maps, gbs, mesh)

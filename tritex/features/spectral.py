@@ -35,7 +35,6 @@ class Spectral:
     areas: np.ndarray  # (n,) lumped vertex areas (the diagonal mass matrix)
     parent: np.ndarray  # (n, 3) int64: feature-mesh vertices each spectral vertex lies between
     weights: np.ndarray  # (n, 3) its barycentric weights on them
-    shell_faces: np.ndarray  # (F,) bool over the feature mesh's faces: True in the mapped shell
     refined: int  # midpoint subdivisions applied
     coverage: float  # the mapped shell's share of the feature mesh's area
     shells: int  # connected pieces of the feature mesh
@@ -88,20 +87,16 @@ def largest_shell(vertices, faces) -> tuple[float, int]:
 
 
 def spectral_mesh(vertices, faces, min_vertices: int = 3000):
-    """(vertices, faces, shell_faces, refined, coverage, shells) of the spectral mesh; see the module docstring."""
+    """(vertices, faces, refined, coverage, shells) of the spectral mesh; see the module docstring."""
     import trimesh
 
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
-    welded, wfaces, index, label, per_shell, face_label = _shells(vertices, faces)
+    welded, wfaces, _, _, per_shell, face_label = _shells(vertices, faces)
     main = int(np.argmax(per_shell))
     keep = face_label == main
     shells = int(np.count_nonzero(np.bincount(face_label) > 0))
     coverage = float(per_shell[main] / max(per_shell.sum(), 1e-300))
-    # Feature-mesh faces in the main shell (the feature mesh's faces map 1:1 to welded faces
-    # except the degenerate ones the weld drops, which belong to no shell).
-    file_label = label[index[faces[:, 0]]]
-    shell_faces = file_label == main
     used = np.unique(wfaces[keep])
     compact = np.full(len(welded), -1, np.int64)
     compact[used] = np.arange(len(used))
@@ -110,7 +105,7 @@ def spectral_mesh(vertices, faces, min_vertices: int = 3000):
     while len(v) < min_vertices and refined < MAX_REFINEMENTS:
         v, f = trimesh.remesh.subdivide(v, f)
         refined += 1
-    return v, np.asarray(f, np.int64), shell_faces, refined, coverage, shells
+    return v, np.asarray(f, np.int64), refined, coverage, shells
 
 
 def locate(vertices, faces, points) -> tuple[np.ndarray, np.ndarray]:
@@ -138,7 +133,7 @@ def compute_spectral(vertices, faces, k: int = 160, min_vertices: int = 3000, se
     """The spectrum of a feature mesh (see the module docstring); raises ValueError when there is none."""
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
-    v, f, shell_faces, refined, coverage, shells = spectral_mesh(vertices, faces, min_vertices)
+    v, f, refined, coverage, shells = spectral_mesh(vertices, faces, min_vertices)
     if len(f) == 0 or len(v) < 4:
         raise ValueError("no non-degenerate surface to compute a spectrum on")
     L, M = laplacian(v, f)
@@ -150,7 +145,7 @@ def compute_spectral(vertices, faces, k: int = 160, min_vertices: int = 3000, se
     areas = np.asarray(M.diagonal(), np.float64)
     if not np.all(areas > 0):
         areas = np.maximum(areas, max(float(vertex_areas(v, f).mean()), 1e-12) * 1e-6)
-    return Spectral(v, f, evals, evecs, areas, parent, bary, shell_faces, refined, coverage, shells, non_manifold(f))
+    return Spectral(v, f, evals, evecs, areas, parent, bary, refined, coverage, shells, non_manifold(f))
 
 
 def non_manifold(faces: np.ndarray) -> int:
@@ -170,17 +165,16 @@ def write_spectral(h5file, spectral: Spectral) -> None:
     g.create_dataset("areas", data=spectral.areas.astype(np.float64))
     g.create_dataset("parent", data=spectral.parent.astype(np.int32))
     g.create_dataset("weights", data=spectral.weights.astype(np.float32))
-    g.create_dataset("shell_faces", data=spectral.shell_faces.astype(bool))
     g.attrs["refined"] = int(spectral.refined)
     g.attrs["coverage"] = float(spectral.coverage)
     g.attrs["shells"] = int(spectral.shells)
 
 
-def read_spectral(h5file, n_vertices: int, n_faces: int, path="<feature file>") -> Spectral | None:
+def read_spectral(h5file, n_vertices: int, path="<feature file>") -> Spectral | None:
     """The `spectral` group of an open feature file, checked for consistency; None when absent.
 
-    Each dataset is read only once its shape fits the spectral vertex count, the eigenvalue count
-    or the feature mesh's `n_faces` (`tritex.runtime.safe_hdf5.read_array`, MeshError naming `path`).
+    Each dataset is read only once its shape fits the spectral vertex count or the eigenvalue count
+    (`tritex.runtime.safe_hdf5.read_array`, MeshError naming `path`).
     Raises ValueError (the caller names the file) on indices that point outside the feature mesh
     and other values that do not fit together.
     """
@@ -201,7 +195,6 @@ def read_spectral(h5file, n_vertices: int, n_faces: int, path="<feature file>") 
     areas = np.asarray(read("areas", (n,)), np.float64)
     parent = np.asarray(read("parent", (n, 3), "iu"), np.int64)
     weights = np.asarray(read("weights", (n, 3)), np.float64)
-    shell_faces = np.asarray(read("shell_faces", (n_faces,), "biu"), bool)
     try:
         refined, coverage, shells = int(g.attrs["refined"]), float(g.attrs["coverage"]), int(g.attrs["shells"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -215,4 +208,4 @@ def read_spectral(h5file, n_vertices: int, n_faces: int, path="<feature file>") 
     for ok, problem in checks:
         if not ok:
             raise ValueError(f"spectral group: {problem}")
-    return Spectral(vertices, faces, evals, evecs, areas, parent, weights, shell_faces, refined, coverage, shells)
+    return Spectral(vertices, faces, evals, evecs, areas, parent, weights, refined, coverage, shells)

@@ -119,7 +119,7 @@ def read_features(path) -> FeatureFile:
             features = np.asarray(read_array(f, "features", path, (len(vertices), None), "f"), np.float32)
             attrs = read_attrs(f)
             try:
-                spectral = read_spectral(f, len(vertices), len(faces), path)
+                spectral = read_spectral(f, len(vertices), path)
             except MeshError:
                 raise  # it names the file already
             except ValueError as exc:

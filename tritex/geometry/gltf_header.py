@@ -8,7 +8,6 @@ Snakefile can import it.
 
 from __future__ import annotations
 
-import fnmatch
 import json
 import struct
 from pathlib import Path
@@ -90,10 +89,6 @@ def mesh_node_names(header: dict) -> list[str]:
         if isinstance(node, dict) and "mesh" in node:
             names.append(base if seen == 0 else f"{base}_{seen}")
     return names
-
-
-def glob_matches_a_node(pattern: str, names: list[str]) -> bool:
-    return any(fnmatch.fnmatchcase(n, pattern) for n in names)
 
 
 def _primitive_faces(header: dict, prim: dict) -> int:

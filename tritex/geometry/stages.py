@@ -19,7 +19,7 @@ from tritex.runtime.errors import MeshError
 from tritex.geometry.mesh import Mesh
 from tritex.geometry.mesh_io import glb_bytes, load_mesh, save_glb
 from tritex.geometry.provenance import make_record, stamped
-from tritex.config.settings import CPU, DEFAULT_SEED, Limits
+from tritex.config.settings import CPU, DEFAULT_SEED, Augment, Limits
 from tritex.geometry.cleanup import clean, simplify
 
 
@@ -101,6 +101,18 @@ def read_transform(path) -> np.ndarray:
     return matrix
 
 
+def read_frame(path) -> np.ndarray:
+    """`to_original` of a normalization JSON: normalized frame -> the asset's original frame."""
+    try:
+        data = json.loads(Path(path).read_text())
+        matrix = np.asarray(data["to_original"], np.float64)
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise MeshError(path, f"cannot read normalization transform ({type(exc).__name__})") from None
+    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+        raise MeshError(path, "normalization transform is not a finite 4x4 matrix")
+    return matrix
+
+
 def normalize_file(
     src, out_glb, out_json, rotation_deg=(0.0, 0.0, 0.0), require_appearance=False, limits: Limits | None = None
 ) -> NormalizeResult:
@@ -125,24 +137,14 @@ def simplify_file(src, out_glb, max_faces: int) -> Mesh:
     return out
 
 
-@dataclass
-class AugmentConfig:
-    """The `augment` section (its `scale` as `scale_range`) and the seed; defaults from the settings tree."""
-
-    count: int = CPU.augment.count
-    scale_range: tuple[float, float] = CPU.augment.scale
-    rotation_deg: float = CPU.augment.rotation_deg
-    anisotropic: bool = CPU.augment.anisotropic
-    seed: int = DEFAULT_SEED
-
-
-def augmentation_transform(index: int, cfg: AugmentConfig) -> np.ndarray:
-    """The `index`-th preprocessing augmentation: a scale in the range and a rotation up to ±rotation_deg per axis.
+def augmentation_transform(index: int, cfg: Augment = CPU.augment, seed: int = DEFAULT_SEED) -> np.ndarray:
+    """The `index`-th preprocessing augmentation of the `augment` section: a scale in its range and a
+    rotation up to ±rotation_deg per axis.
 
     Seeded by (seed, index) only, so each variant is reproducible on its own (one job per variant).
     """
-    rng = np.random.default_rng([cfg.seed, index])
-    lo, hi = cfg.scale_range
+    rng = np.random.default_rng([seed, index])
+    lo, hi = cfg.scale
     scale = rng.uniform(lo, hi, size=3) if cfg.anisotropic else np.full(3, rng.uniform(lo, hi))
     angles = rng.uniform(-cfg.rotation_deg, cfg.rotation_deg, size=3)
     s = np.eye(4)
@@ -150,11 +152,11 @@ def augmentation_transform(index: int, cfg: AugmentConfig) -> np.ndarray:
     return rotation_matrix(angles) @ s
 
 
-def augment_file(src, out_glb, out_json, index: int, cfg: AugmentConfig) -> Mesh:
+def augment_file(src, out_glb, out_json, index: int, cfg: Augment = CPU.augment, seed: int = DEFAULT_SEED) -> Mesh:
     mesh = load_mesh(src)
-    t = augmentation_transform(index, cfg)
+    t = augmentation_transform(index, cfg, seed)
     out = transformed(mesh, t)
-    record = {"index": index, "seed": cfg.seed, "transform": t.tolist(), "source": str(src)}
-    glb = glb_bytes(out, make_record("augment", Path(src).name, {"index": index, **dataclasses.asdict(cfg)}))
+    record = {"index": index, "seed": seed, "transform": t.tolist(), "source": str(src)}
+    glb = glb_bytes(out, make_record("augment", Path(src).name, {"index": index, "seed": seed, **dataclasses.asdict(cfg)}))
     write_files_together([(out_glb, glb), (out_json, json_bytes(record))])
     return out

@@ -1,1 +1,1 @@
-"""The TriTex network: triplanes, the network and its heads, losses, training and the checkpoint format."""
+"""The TriTex network: triplanes, network and heads, losses, training, checkpoints, the nn reference."""

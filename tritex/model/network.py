@@ -12,7 +12,7 @@ second, so XY is (C, y, x), XZ is (C, z, x) and YZ is (C, z, y).
 
 `head: source_point` keeps the network and the MLP but returns the query point plus the MLP's 3
 values, unsquashed: the point of the source (its normalized frame) the query point corresponds to. Its colour is then the
-source's own texel at the closest source surface point (`tritex.transfer.apply.network_field`), so the
+source's own texel at the closest source surface point (`tritex.transfer.network_field.network_field`), so the
 result is copied, not regressed, and stays as sharp as the source.
 
 The zero-initialised convs make every residual branch and the UNet output start at zero, which
@@ -29,12 +29,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from tritex.model import triplane
-from tritex.config.settings import CPU, PAPER
+from tritex.config.settings import CPU
 from tritex.config.settings import Model as ModelSection
+from tritex.model.heads import HEADS, Head
 from tritex.model.triplane import DEFAULT_PE_FREQUENCIES, pe_channels
-
-
-HEADS = ("colour", "source_point")
 
 
 @dataclass
@@ -54,7 +52,7 @@ class ModelConfig:
     mlp_hidden: int = CPU.model.mlp_hidden
     pe_frequencies: int = DEFAULT_PE_FREQUENCIES  # of the input triplane, to check what it was built with
     padding_mode: str = "border"  # of `triplane.sample` in `query`
-    head: str = CPU.model.head  # what `query` returns at a point: "colour" (RGB) or "source_point" (a source point)
+    head: str = CPU.model.head  # what `query` returns at a point: a name of `tritex.model.heads.HEADS`
 
     def __post_init__(self):
         self.unet_channels = tuple(int(c) for c in self.unet_channels)
@@ -97,16 +95,6 @@ class ModelConfig:
         return cls(in_channels, channels=section.channels, out_channels=section.out_channels,
                    unet_channels=section.unet_channels, groups=section.groups, mlp_hidden=section.mlp_hidden,
                    pe_frequencies=pe_frequencies, head=section.head)
-
-
-def cpu_model_config(in_channels: int, pe_frequencies: int = DEFAULT_PE_FREQUENCIES) -> ModelConfig:
-    """The cpu preset's network: small enough to train at R = 64 on two CPU cores."""
-    return ModelConfig.from_section(CPU.model, in_channels, pe_frequencies)
-
-
-def paper_model_config(in_channels: int, pe_frequencies: int = DEFAULT_PE_FREQUENCIES) -> ModelConfig:
-    """The paper preset's network (C = 64, UNet 64/128, GroupNorm 32, MLP 128), meant for R = 256 on a GPU."""
-    return ModelConfig.from_section(PAPER.model, in_channels, pe_frequencies)
 
 
 def check_groups(channels: int, groups: int, what: str = "channels") -> None:
@@ -259,24 +247,17 @@ class TriplaneUNet(nn.Module):
 
 
 class ColorMLP(nn.Module):
-    """Sampled triplane features (3 * out_channels) -> hidden -> 3 values.
+    """Sampled triplane features (3 * out_channels) -> hidden -> 3 raw values, which the head turns
+    into its output (`tritex.model.heads.Head.output`)."""
 
-    The colour head squashes them to RGB in [0, 1]; the source-point head returns them as they
-    are, a point in the source's normalized frame.
-    """
-
-    def __init__(self, in_features: int, hidden: int = 64, head: str = "colour"):
+    def __init__(self, in_features: int, hidden: int, head: Head):
         super().__init__()
         self.fc1 = nn.Linear(in_features, hidden)
         self.fc2 = nn.Linear(hidden, 3)
-        self.squash = head == "colour"
-        if not self.squash:  # the source-point head starts as the identity (see TriTexNet.query)
-            nn.init.zeros_(self.fc2.weight)
-            nn.init.zeros_(self.fc2.bias)
+        head.init_last_layer(self.fc2)
 
     def forward(self, x):
-        y = self.fc2(F.silu(self.fc1(x)))
-        return torch.sigmoid(y) if self.squash else y
+        return self.fc2(F.silu(self.fc1(x)))
 
 
 class TriTexNet(nn.Module):
@@ -295,7 +276,8 @@ class TriTexNet(nn.Module):
             cin = cfg.channels
         self.blocks = nn.Sequential(*blocks)
         self.unet = TriplaneUNet(cin, cfg.out_channels, cfg.unet_channels, cfg.groups)
-        self.mlp = ColorMLP(3 * cfg.out_channels, cfg.mlp_hidden, cfg.head)
+        self.head = HEADS[cfg.head]
+        self.mlp = ColorMLP(3 * cfg.out_channels, cfg.mlp_hidden, self.head)
 
     def forward(self, feature_triplane):
         """(3, Cin, R, R) -> (3, out_channels, R, R); batched (B, 3, Cin, R, R) -> (B, 3, out, R, R)."""
@@ -321,11 +303,10 @@ class TriTexNet(nn.Module):
         (the nearest-point map), and the network learns where and how far the source part lies
         elsewhere. Its zero-initialised last layer starts it at that prior.
         """
-        out = self.mlp(triplane.sample(planes, points, padding_mode=self.cfg.padding_mode))
-        return out if self.cfg.head == "colour" else out + points.to(out.dtype)
+        return self.head.output(self.mlp(triplane.sample(planes, points, padding_mode=self.cfg.padding_mode)), points)
 
 
-def param_groups(model: TriTexNet, lr_network: float = 1e-2, lr_mlp: float = 1e-3) -> list[dict]:
+def param_groups(model: TriTexNet, lr_network: float = CPU.train.lr_network, lr_mlp: float = CPU.train.lr_mlp) -> list[dict]:
     """Adam parameter groups: the triplane network at `lr_network`, the colour MLP at `lr_mlp`."""
     mlp = {id(p) for p in model.mlp.parameters()}
     network = [p for p in model.parameters() if id(p) not in mlp]

@@ -33,7 +33,7 @@ from tritex.geometry.mesh_io import load_mesh
 from tritex.model.losses import make_appearance_loss, masked_mse, point_loss
 from tritex.geometry.stages import apply_transform, read_transform, rotation_matrix
 from tritex.model.network import ModelConfig, TriTexNet, param_groups
-from tritex.transfer.nn_reference import nn_reference, source_colours
+from tritex.model.nn_reference import nn_reference, source_colours
 from tritex.render.images import RayCaster, albedo, gbuffer
 from tritex.model.triplane import BOUND, PlaneCaster, pe_channels, project
 
@@ -216,10 +216,10 @@ class Trainer:
         self.model = model
         self.cfg = cfg
         self.device = next(model.parameters()).device
-        self.head = model.cfg.head
+        self.head = model.head
         self.dtype = network_dtype(cfg.precision, self.device)
         self.optimizer = torch.optim.Adam(param_groups(model, cfg.lr_network, cfg.lr_mlp))
-        uses_app = self.head == "colour" and cfg.appearance_weight > 0
+        uses_app = self.head.trains_on_colours and cfg.appearance_weight > 0
         self.app_loss = make_appearance_loss(cfg.appearance_loss, cfg.appearance_weights or None, str(self.device)) if uses_app else None
         self.rng = np.random.default_rng(cfg.seed)
         self.step_index = 0
@@ -269,13 +269,13 @@ class Trainer:
             planes = self.output_planes(feature_planes)
             out = self.model.query(planes, torch.from_numpy(pts).to(self.device))
         with self._stage("loss"):
-            if self.head == "source_point":
+            if self.head.trains_on_colours:
+                mse, app = self.colour_losses(out, views, mask_np)
+                loss = (mse if cfg.use_mse else 0.0) + cfg.appearance_weight * app
+            else:
                 mse = point_loss(out, torch.from_numpy(source_pts).to(self.device))
                 app = torch.zeros((), device=self.device)
                 loss = mse
-            else:
-                mse, app = self.colour_losses(out, views, mask_np)
-                loss = (mse if cfg.use_mse else 0.0) + cfg.appearance_weight * app
         with self._stage("backward"):
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -472,7 +472,7 @@ def predict_bank_views(trainer: Trainer, views) -> np.ndarray:
         m = trainer.bank.mask[v]
         pts = torch.from_numpy(trainer.bank.points[v][m]).to(trainer.device)
         values = model.query(planes, pts).cpu().numpy()
-        out[i][m] = source_colours(trainer.mesh, values) if trainer.head == "source_point" else values
+        out[i][m] = trainer.head.colours(values, lambda points: source_colours(trainer.mesh, points))
     return out
 
 
@@ -490,7 +490,7 @@ def write_training_pictures(out_path, trainer: Trainer) -> None:
     if len(hist):
         ax.semilogy(hist[:, 0], hist[:, 1], lw=0.8, label="total")
         ax.semilogy(hist[:, 0], np.maximum(hist[:, 2], 1e-8), lw=0.8,
-                    label="point distance" if trainer.head == "source_point" else "MSE")
+                    label=trainer.head.loss_label)
         if np.any(hist[:, 3] > 0):
             ax.semilogy(hist[:, 0], np.maximum(hist[:, 3], 1e-8), lw=0.8, label=f"L_app ({trainer.cfg.appearance_loss})")
     ax.set_xlabel("step")

@@ -75,11 +75,6 @@ def positional_encoding_uv(u: np.ndarray, v: np.ndarray, pe_frequencies: int) ->
     return np.stack(out).astype(np.float32)
 
 
-def positional_encoding(resolution: int, pe_frequencies: int = DEFAULT_PE_FREQUENCIES) -> np.ndarray:
-    """The encoding `project` writes into channels [2D, 2D+P) of every plane, (P, R, R)."""
-    return _positional_encoding(int(resolution), int(pe_frequencies)).copy()
-
-
 class PlaneCaster:
     """First-hit ray queries with barycentrics on one fixed mesh; build once, reuse every step.
 

@@ -254,23 +254,6 @@ def albedo(mesh: Mesh, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
     return linear_to_srgb(linear).astype(np.float32)
 
 
-def render_albedo(
-    mesh: Mesh, camera: Camera, caster: RayCaster | None = None, background: float = 1.0
-) -> tuple[np.ndarray, np.ndarray]:
-    """Unlit ground-truth image (H, W, 3) float32 display sRGB and its hit mask (H, W).
-
-    Pixels that miss the mesh get `background` (white by default, as in previews).
-    """
-    gb = gbuffer(caster if caster is not None else RayCaster(mesh), camera)
-    image = np.full((camera.height, camera.width, 3), background, np.float32)
-    image[gb.mask] = albedo(mesh, gb.face[gb.mask], gb.bary[gb.mask])
-    return image, gb.mask
-
-
-# ---------------------------------------------------------------------------------------------
-# previews
-
-
 def _pyrender():
     """Import pyrender on the OSMesa platform (set before OpenGL is first imported)."""
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")

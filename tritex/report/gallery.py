@@ -21,6 +21,7 @@ from tritex.runtime.atomic import atomic_path, write_bytes_atomic
 from tritex.runtime.errors import MeshError
 from tritex.geometry.mesh_io import load_mesh
 from tritex.geometry.mesh import Mesh
+from tritex.transfer.methods import METHODS
 
 FOV_DEG = 30.0
 MARGIN = 1.15  # camera distance over the tightest fit, so silhouettes do not touch the border
@@ -86,7 +87,7 @@ def _save_png(image: np.ndarray, out_png) -> None:
         Image.fromarray(np.ascontiguousarray(image, np.uint8)).save(tmp, format="PNG")
 
 
-def render_views(mesh: Mesh, angles, size: int, colors: np.ndarray | None = None, labels=None) -> np.ndarray:
+def preview_strip(mesh: Mesh, angles, size: int, colors: np.ndarray | None = None, labels=None) -> np.ndarray:
     """Shaded previews of `mesh` from (elevation, azimuth) `angles`, side by side:
     (size, len(angles) * size, 3) uint8. `labels` (one string per view) are drawn top left."""
     from tritex.render.images import preview
@@ -112,7 +113,7 @@ def turntable(mesh: Mesh, size: int = 256, views: int = 4, labels: bool = False)
         raise ValueError(f"views must be at least 1, got {views}")
     angles = [(TURNTABLE_ELEVATION, 360.0 * k / views) for k in range(views)]
     names = [f"az {az:g}" for _, az in angles] if labels else None
-    return render_views(mesh, angles, size, labels=names)
+    return preview_strip(mesh, angles, size, labels=names)
 
 
 def asset_sheet(glb_path, out_png, size: int = 256, views: int = 4, labels: bool = False) -> np.ndarray:
@@ -133,7 +134,7 @@ def feature_picture(features_h5, out_png, size: int = 256) -> np.ndarray:
     if len(ff.faces) == 0:
         raise MeshError(features_h5, "feature file has no faces to draw the features on")
     mesh = Mesh(ff.vertices, ff.faces)
-    image = render_views(mesh, FEATURE_VIEWS, size, colors=pca_colors(ff.features))
+    image = preview_strip(mesh, FEATURE_VIEWS, size, colors=pca_colors(ff.features))
     _save_png(image, out_png)
     return image
 
@@ -149,7 +150,8 @@ def map_picture(source_glb, target_glb, source_h5, target_h5, map_h5, out_png, s
     the target painted with the source coordinates each of its points maps to (bottom), from the
     feature views. A part that lands on the matching part has the matching colour."""
     from tritex.features.store import read_features
-    from tritex.transfer.apply import MapLookup, SourceAsset, load_dense_map
+    from tritex.transfer.fmap_field import MapLookup, load_dense_map
+    from tritex.transfer.source_asset import SourceAsset
 
     source = SourceAsset.load(source_glb, source_h5)
     target_features = read_features(target_h5)
@@ -158,8 +160,8 @@ def map_picture(source_glb, target_glb, source_h5, target_h5, map_h5, out_png, s
     source_colours = surface_colours(source.mesh.vertices, source.mesh.vertices)
     target_colours = surface_colours(MapLookup(dense, source, target_features).points(target.vertices), source.mesh.vertices)
     names = ["front", "side", "three-quarter"]
-    top = render_views(source.mesh.bare(), FEATURE_VIEWS, size, source_colours, [f"source {n}" for n in names])
-    bottom = render_views(target.bare(), FEATURE_VIEWS, size, target_colours, [f"target {n}" for n in names])
+    top = preview_strip(source.mesh.bare(), FEATURE_VIEWS, size, source_colours, [f"source {n}" for n in names])
+    bottom = preview_strip(target.bare(), FEATURE_VIEWS, size, target_colours, [f"target {n}" for n in names])
     image = np.concatenate([top, bottom], axis=0)
     _save_png(image, out_png)
     return image
@@ -168,7 +170,7 @@ def map_picture(source_glb, target_glb, source_h5, target_h5, map_h5, out_png, s
 def scene_views(glb_path, out_png, size: int = 384) -> np.ndarray:
     """A whole scene (node transforms applied, every part with its own appearance) from two
     raised three-quarter views, front and back. Writes (size, 2 * size) PNG; returns the image."""
-    image = render_views(load_mesh(glb_path), SCENE_VIEWS, size)
+    image = preview_strip(load_mesh(glb_path), SCENE_VIEWS, size)
     _save_png(image, out_png)
     return image
 
@@ -343,8 +345,10 @@ def _row_html(page: _Page, row: dict, metrics: list[dict]) -> list[str]:
     for m in row.get("models") or []:
         key, payload = page.model(m["path"])
         caption = html.escape(str(m.get("caption") or Path(m["path"]).stem))
+        method = METHODS.get(str(m.get("method")))
+        title = f' title="{html.escape(method.name + ": " + method.summary, quote=True)}"' if method else ""
         out.append(
-            f'<figure><model-viewer data-model="{key}" data-payload="{payload}" alt="{caption}" camera-controls '
+            f'<figure{title}><model-viewer data-model="{key}" data-payload="{payload}" alt="{caption}" camera-controls '
             f'camera-orbit="{VIEWER_ORBIT}" interaction-prompt="none"></model-viewer><figcaption>{caption}</figcaption></figure>'
         )
     scores = _scores(metrics, row["pair"]) if row.get("pair") else []

@@ -1,1 +1,1 @@
-"""What every stage runs on: atomic writes, errors, devices and threads, progress, the Snakemake child, code versions."""
+"""What every stage runs on: atomic writes, errors, devices, threads, progress, Snakemake runs, code versions."""

@@ -94,3 +94,10 @@ def schema_message(err) -> str:
 def warn_mesh(path, problem: str) -> None:
     """A MeshWarning naming `path` (attributed to the caller's caller)."""
     warnings.warn(MeshWarning(f"{display_path(path)}: {one_line(problem)}"), stacklevel=3)
+
+
+def warn(message: str) -> None:
+    """A warning a run's log shows as one line on stderr (`warning: ...`)."""
+    import sys
+
+    print(f"warning: {one_line(message)}", file=sys.stderr)

@@ -1,6 +1,6 @@
 """Running this repository's Snakemake workflow in a subprocess: one command line, one environment.
 
-`tritex run` (`tritex.runtime.oneshot`, `tritex.runtime.supervise`), the tests and the benchmarks all start
+`tritex run` (`tritex.oneshot`, `tritex.runtime.supervise`), the tests and the benchmarks all start
 Snakemake through `snakemake_command`: this interpreter's `-m snakemake`, the repository's
 Snakefile and the working directory given the same way everywhere. Standard library only.
 """

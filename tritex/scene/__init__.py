@@ -1,1 +1,1 @@
-"""Scenes of many assets: split into assets, stylize each, put them back."""
+"""Scenes of many assets: which mesh goes to which model, split into assets, stylize each, put them back."""

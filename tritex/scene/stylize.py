@@ -14,7 +14,6 @@ here so globs, manifests and the assembled file only ever see the glTF node.
 
 from __future__ import annotations
 
-import fnmatch
 import hashlib
 import json
 import re
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from tritex.geometry.gltf_header import read_header
+from tritex.scene.assignment import node_matches
 from tritex.runtime.atomic import write_bytes_atomic, write_json_atomic
 from tritex.runtime.errors import MeshError
 from tritex.geometry.mesh_io import load_trimesh_scene, piece_from_trimesh, save_glb
@@ -159,7 +159,7 @@ def _check_rules(rules) -> list[tuple[str, str, str]]:
 def plan_scene(scene_path, rules) -> dict:
     """The manifest of what to texture in a scene, given (glob, category, source) rules.
 
-    A mesh node takes the first rule whose glob matches its name (fnmatchcase). Each geometry
+    A mesh node takes the first rule whose glob matches its name (`node_matches`). Each geometry
     becomes one part per (category, source) it is assigned to, listing the nodes that show it.
     A glob that selects no node is reported in "warnings" (and as a Python warning), as is
     glTF content the stylized scene cannot keep (animations, skins, lights).
@@ -175,7 +175,7 @@ def plan_scene(scene_path, rules) -> dict:
     unmatched, used = [], set()
     for inst in instances:
         for i, (pattern, category, source) in enumerate(rules):
-            if fnmatch.fnmatchcase(inst.node, pattern):
+            if node_matches(inst.node, pattern):
                 assigned.setdefault((inst.geometries, category, source), []).append(inst.node)
                 used.add(i)
                 break
@@ -186,7 +186,7 @@ def plan_scene(scene_path, rules) -> dict:
     for i, (pattern, category, source) in enumerate(rules):
         if i in used:
             continue
-        shadowed = any(fnmatch.fnmatchcase(inst.node, pattern) for inst in instances)
+        shadowed = any(node_matches(inst.node, pattern) for inst in instances)
         why = "only matches nodes taken by an earlier rule" if shadowed else "matches no mesh node"
         messages.append(f"{scene_path}: glob {pattern!r} ({category}/{source}) {why}")
     dropped = _dropped_features(scene_path)

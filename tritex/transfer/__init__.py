@@ -1,1 +1,1 @@
-"""Transfer: the methods that colour a target from its source, and the bake that writes the result."""
+"""Transfer: the methods (the dense correspondence among them) and the bake that writes the result."""

@@ -26,7 +26,7 @@ from tritex.geometry.mesh import Material, Mesh
 from tritex.geometry.stages import transformed
 from tritex.runtime.progress import stage_bar
 from tritex.render.images import srgb_to_linear
-from tritex.config.settings import CPU
+from tritex.config.settings import CPU, Bake
 
 UV_MODES = ("auto", "own", "xatlas")
 # Texels covered by two triangles that are not on a shared edge, as a fraction of covered texels.
@@ -329,3 +329,12 @@ def validate_gltf(path) -> dict:
     if proc.returncode not in (0, 1):
         raise ValueError(f"{path}: glTF validator failed: {proc.stderr.strip() or proc.stdout.strip()}")
     return json.loads(proc.stdout)
+
+
+def bake(mesh: Mesh, color_fn, settings: Bake = CPU.bake) -> Mesh:
+    """A colour field baked as the `bake` section says: a texture, or per-vertex colours."""
+    if settings.mode == "vertex":
+        return bake_vertex_colors(mesh.bare(), color_fn)
+    if settings.mode == "texture":
+        return bake_texture(mesh, color_fn, size=settings.size, uv_mode=settings.uv_mode, gutter=settings.gutter)
+    raise ValueError(f"unknown bake mode {settings.mode!r} (texture or vertex)")

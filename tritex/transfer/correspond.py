@@ -21,27 +21,27 @@ How (the machinery is pyFM's, `pyfmaps` on PyPI):
    matched axis by axis: meshes of a category face the same way once normalized, the paper's own
    assumption). The start whose registration ends at the lower energy wins: that criterion is the
    registration's own and favours neither start. A turned target's canonical start ends far off.
-6. Pieces (`tritex.geometry.pieces`): every target piece is matched to the source pieces it may take
+6. Pieces (`tritex.transfer.pieces`): every target piece is matched to the source pieces it may take
    colours from. A target point then maps, through the deformation, to its closest point on those
-   pieces of the source's surface (`deformed_points`, `MapLookup` in `tritex.transfer.apply`).
+   pieces of the source's surface (`deformed_points`, `MapLookup` in `tritex.transfer.fmap_field`).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 
 from tritex.features import FRAME_CHANNELS
 from tritex.features.spectral import Spectral, locate
-from tritex.geometry.pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels
+from tritex.transfer.pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels
 from tritex.transfer.register import RegisterSettings, apply_affine, register, source_surface, tips
 
 MAP_FORMAT = "tritex-map/2"
 TORN_RATIO = 4.0  # an edge stretched or shrunk by more than this factor is torn
 TORN_SHARE = 0.2  # over this share of torn edges the map warns: above every pair of the keypoint benchmark, whose
-# wrong maps tear no more edges than its right ones (README: the torn line); the most torn pair, a right one, tore 17 %
+# wrong maps tear no more edges than its right ones (docs/results.md: the torn line); the most torn pair, a right one, tore 17 %
 # A map is fitted on each mesh's largest connected piece; below this share of the area there is too little
 # to map, and the similarity fit of that piece collapses the rest. Every mesh of resources/ has at least
 # 51% in one piece (Kenney's character, 11 pieces); a soup of N loose triangles has 1/N.
@@ -79,7 +79,7 @@ class DenseMap:
     torn: float  # share of target edges the map tears
     affine: np.ndarray  # (4, 4) the registration's affine part
     displacement: np.ndarray  # (n2, 3) and its displacement of each target spectral vertex
-    allowed: np.ndarray  # (target pieces, source pieces) bool: where each target piece takes colours (tritex.geometry.pieces)
+    allowed: np.ndarray  # (target pieces, source pieces) bool: where each target piece takes colours (tritex.transfer.pieces)
     energies: dict[str, float] = field(default_factory=dict)  # each start's final registration energy
     residual: float = 0.0  # RMS distance of the winning registration's final pairing
     warnings: list[str] = field(default_factory=list)
@@ -499,9 +499,3 @@ def read_map(path, target_vertices: int | None = None) -> DenseMap:
                     data["fmap"].astype(np.float64), data["target_to_source"].astype(np.float64), start, torn,
                     data["affine"].astype(np.float64), data["displacement"].astype(np.float64), data["allowed"],
                     energies, residual, [str(w) for w in warnings] if isinstance(warnings, list) else [])
-
-
-def settings_attrs(settings: MapSettings) -> dict:
-    import json
-
-    return {"settings": json.dumps(asdict(settings), sort_keys=True)}

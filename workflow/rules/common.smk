@@ -9,8 +9,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(workflow.basedir)))
 from tritex.runtime.codeversion import code_versions
 from tritex.runtime.errors import ConfigError
-from tritex.config.loading import NAME, asset_table, load_yaml, resolve, scene_assignments, unmatched_scene_globs, validate
+from tritex.config.loading import NAME, asset_table, load_yaml, resolve, validate
+from tritex.scene.assignment import scene_assignments, unmatched_scene_globs
 from tritex.config.settings import uses_views, weight_keys
+from tritex.model.heads import HEADS
+from tritex.transfer.methods import METHODS
 
 try:
     for _path in workflow.configfiles:
@@ -40,9 +43,9 @@ METHOD = CFG["transfer"]["method"]
 COMPARE = [m for m in CFG["transfer"]["compare"] if m != METHOD]
 METHODS_RUN = [METHOD] + COMPARE
 ALIGN = CFG["transfer"]["align"]
-# Only the network needs a trained model; fmap needs the correspondence, and so do network and nn when aligning.
-NEEDS_MODEL = "network" in METHODS_RUN
-NEEDS_MAP = "fmap" in METHODS_RUN or (ALIGN == "auto" and any(m in ("network", "nn") for m in METHODS_RUN))
+# What the methods run need (`tritex.transfer.methods`): a trained model, the correspondence (their own or the alignment's).
+NEEDS_MODEL = any(METHODS[m].needs_model for m in METHODS_RUN)
+NEEDS_MAP = any(METHODS[m].uses_map(ALIGN) for m in METHODS_RUN)
 # (category, source) pairs of the category table, and (category, source, target) transfers.
 PAIRS = [(c, s) for c, spec in CATEGORIES.items() for s in sorted(spec["sources"])]
 MODELS = PAIRS if NEEDS_MODEL else []
@@ -132,7 +135,7 @@ wildcard_constraints:
     scene=_names_regex(SCENE_RULES),
     part=NAME,
     k=r"\d+",
-    method=r"network|nn|fmap",
+    method="|".join(METHODS),
     uid=r"[0-9a-f]{32}",
 
 
@@ -189,9 +192,9 @@ def scene_part_inputs(wildcards):
         raise WorkflowError(f"scene {wildcards.scene}: no part {wildcards.part!r} in its plan")
     base = f"results/scenes/{wildcards.scene}/parts/{wildcards.part}"
     out = {"mesh": f"{base}/normalized.glb", "frame": f"{base}/normalized.json", "features": f"{base}/features.h5"}
-    if METHOD == "network":
+    if METHODS[METHOD].needs_model:
         out["model"] = f"results/models/{c}/{s}.pt"
-    if METHOD in ("nn", "fmap") or ALIGN == "auto":
+    if METHODS[METHOD].uses_source(ALIGN):
         out["source_mesh"] = f"results/normalized/{s}.glb"
         out["source_features"] = f"results/features/{s}.h5"
     return out
@@ -207,22 +210,22 @@ def transfer_inputs(wildcards):
     check_model(wildcards)
     c, s, t = wildcards.category, wildcards.source, wildcards.target
     out = {"mesh": f"results/normalized/{t}.glb", "frame": f"results/normalized/{t}.json", "features": f"results/features/{t}.h5"}
-    if method == "network":
+    if METHODS[method].needs_model:
         out["model"] = f"results/models/{c}/{s}.pt"
-    if method in ("nn", "fmap") or ALIGN == "auto":
+    if METHODS[method].uses_source(ALIGN):
         out["source_mesh"] = f"results/normalized/{s}.glb"
         out["source_features"] = f"results/features/{s}.h5"
-    if method == "fmap" or ALIGN == "auto":
+    if METHODS[method].uses_map(ALIGN):
         out["map"] = f"results/maps/{c}/{s}/{t}.h5"
     return out
 
 
 def transfer_args(wildcards):
     """The settings of one transfer (compared by the params trigger): its method, and the alignment and
-    palette where the method uses them (fmap neither aligns nor snaps; only the colour head snaps)."""
-    method = wildcards.get("method", METHOD)
-    args = [f"--method {method}", f"--align {ALIGN if method != 'fmap' else 'none'}"]
-    if method == "network" and CFG["model"]["head"] == "colour":
+    palette where the method uses them (`tritex.transfer.methods`; only a head that regresses colours snaps)."""
+    method = METHODS[wildcards.get("method", METHOD)]
+    args = [f"--method {method.name}", f"--align {ALIGN if method.aligns else 'none'}"]
+    if method.snaps and HEADS[CFG["model"]["head"]].snaps_to_palette:
         args.append(f"--palette {CFG['transfer']['palette']}")
     return " ".join(args)
 
