@@ -213,7 +213,7 @@ def _train(p):
     def run(a):
         from tritex.config.loading import deep_merge, resolve
         from tritex.runtime.threads import apply_torch
-        from tritex.model.heads import head
+        from tritex.model.heads import HEADS
         from tritex.model.train import TrainConfig, train
 
         overrides = {}
@@ -230,7 +230,7 @@ def _train(p):
             cfg.appearance_loss = "none"
         if a.no_augment:
             cfg.augment = False
-        if not cfg.use_mse and cfg.appearance_weight == 0 and head(resolved["model"]["head"]).trains_on_colours:
+        if not cfg.use_mse and cfg.appearance_weight == 0 and HEADS[resolved["model"]["head"]].trains_on_colours:
             raise ValueError("nothing to train: both MSE and L_app are off")
         apply_torch(a.threads)
         train(a.source, a.features, a.transforms, a.out, cfg, resolved["model"], a.normalization, a.preset,
@@ -288,9 +288,9 @@ def _transfer(p):
         lacks = METHODS[a.method].missing(model is not None, has_source)
         if lacks:
             given = "a checkpoint" if model is not None else f"{a.model} (not a .pt checkpoint)"
+            which = f"--method {a.method}" + (" (the preset's transfer.method)" if from_preset else "")
             other = "; or --method network to colour from the checkpoint alone" if model is not None else ""
-            raise ValueError(f"--method {a.method}{' (the preset' + chr(39) + 's transfer.method)' if from_preset else ''} needs "
-                             f"{lacks}, got {given}: give the source's normalized GLB and --source-features{other}")
+            raise ValueError(f"{which} needs {lacks}, got {given}: give the source's normalized GLB and --source-features{other}")
         source = SourceAsset.load(source_mesh, a.source_features) if has_source else None
         align = a.align or (preset["align"] if a.source_features else "none")
         if align == "auto" and source is None:

@@ -66,13 +66,12 @@ def _face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def _shells(vertices, faces):
-    """(welded vertices, welded faces, vertex -> welded index, shell of each welded vertex, area of each shell,
-    shell of each welded face) of a mesh welded at seams."""
-    welded, wfaces, index = weld(vertices, faces)
+    """(welded vertices, welded faces, area of each shell, shell of each welded face) of a mesh welded at seams."""
+    welded, wfaces, _ = weld(vertices, faces)
     label = components(len(welded), wfaces)
     face_label = label[wfaces[:, 0]]
     per_shell = np.bincount(face_label, weights=_face_areas(welded, wfaces), minlength=label.max() + 1)
-    return welded, wfaces, index, label, per_shell, face_label
+    return welded, wfaces, per_shell, face_label
 
 
 def largest_shell(vertices, faces) -> tuple[float, int]:
@@ -80,7 +79,7 @@ def largest_shell(vertices, faces) -> tuple[float, int]:
     what a correspondence maps (`spectral_mesh`), found without solving anything."""
     if len(vertices) == 0 or len(faces) == 0:
         return 0.0, 0
-    _, wfaces, _, _, per_shell, face_label = _shells(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+    _, wfaces, per_shell, face_label = _shells(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
     if len(wfaces) == 0:
         return 0.0, 0
     return float(per_shell.max() / max(per_shell.sum(), 1e-300)), int(np.count_nonzero(np.bincount(face_label) > 0))
@@ -92,7 +91,7 @@ def spectral_mesh(vertices, faces, min_vertices: int = 3000):
 
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
-    welded, wfaces, _, _, per_shell, face_label = _shells(vertices, faces)
+    welded, wfaces, per_shell, face_label = _shells(vertices, faces)
     main = int(np.argmax(per_shell))
     keep = face_label == main
     shells = int(np.count_nonzero(np.bincount(face_label) > 0))

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tritex.runtime.errors import ConfigError
-
 
 @dataclass(frozen=True)
 class Head:
@@ -45,9 +43,3 @@ HEADS = {head.name: head for head in (
     Head("source_point", "predict the source point, copy its texel", "point distance", trains_on_colours=False,
          snaps_to_palette=False),
 )}
-
-
-def head(name: str) -> Head:
-    if name not in HEADS:
-        raise ConfigError(f"model.head must be one of {', '.join(HEADS)}, got {name!r}")
-    return HEADS[name]

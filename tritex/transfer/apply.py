@@ -54,7 +54,7 @@ def colour_field(model: LoadedModel | None, features: FeatureFile, method: str =
 
 def snaps(method: str, model: LoadedModel | None) -> bool:
     """Whether `palette` applies: the method snaps and the model's head regresses colours."""
-    return method_record(method).snaps and model is not None and model.net.head.snaps_to_palette
+    return model is not None and method_record(method).palette_applies(model.net.head)
 
 
 def transfer_one(

@@ -28,6 +28,10 @@ class Method:
         """Whether a transfer by this method reads the map: its own, or the alignment's."""
         return self.needs_map or (self.aligns and align == "auto")
 
+    def palette_applies(self, head) -> bool:
+        """Whether `transfer.palette` shapes this method's colours, given the model's head (`tritex.model.heads`)."""
+        return self.snaps and head.snaps_to_palette
+
     def uses_source(self, align: str) -> bool:
         """Whether the workflow hands this method the source's files."""
         return self.needs_source or self.reference_stands_in or (self.aligns and align == "auto")

@@ -225,7 +225,7 @@ def transfer_args(wildcards):
     palette where the method uses them (`tritex.transfer.methods`; only a head that regresses colours snaps)."""
     method = METHODS[wildcards.get("method", METHOD)]
     args = [f"--method {method.name}", f"--align {ALIGN if method.aligns else 'none'}"]
-    if method.snaps and HEADS[CFG["model"]["head"]].snaps_to_palette:
+    if method.palette_applies(HEADS[CFG["model"]["head"]]):
         args.append(f"--palette {CFG['transfer']['palette']}")
     return " ".join(args)
 
