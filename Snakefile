@@ -19,6 +19,8 @@ report: "workflow/report/workflow.rst"
 
 
 include: "workflow/rules/common.smk"
+include: "workflow/rules/commands.smk"
+include: "workflow/rules/chunks.smk"
 include: "workflow/rules/prepare.smk"
 include: "workflow/rules/features.smk"
 include: "workflow/rules/train.smk"
@@ -30,8 +32,10 @@ include: "workflow/rules/eval.smk"
 # Cheap aggregation jobs run on the submit host under cluster executors.
 localrules:
     all,
+    transfers,
     triplanes,
     evaluate,
+    failures,
     gallery,
 
 
@@ -39,6 +43,12 @@ rule all:
     default_target: True
     input:
         all_outputs(),
+
+
+# `tritex run`'s target: every result of `transfer.method`, made by per-target jobs or by chunks.
+rule transfers:
+    input:
+        method_results(),
 
 
 # Inspection only, not part of `all`: `snakemake --cores 2 triplanes` writes results/triplanes/{asset}.h5,

@@ -1,12 +1,12 @@
-"""DAG build time and memory of the workflow for 1,000 and 5,000 targets, printed as a markdown table.
+"""DAG build time and memory of the workflow for 1,000, 10,000 and 50,000 targets, printed as a markdown table.
 
-Run: .venv/bin/python benchmarks/bench_dag.py [--sizes 1000 5000] [--sources 3] [--profile N]
+Run: .venv/bin/python benchmarks/bench_dag.py [--sizes 1000 10000 50000] [--sources 3] [--profile N]
 Each size gets a temporary project: one category, a few sources and N targets, all symlinks to one
-small demo mesh (DAG building reads no mesh). Every figure is one `snakemake -n --quiet rules host`
-process from start to exit, measured with /usr/bin/time (wall seconds, peak RSS): "full" plans every
-output; `--batch all=1/10` the first tenth of rule all's sorted inputs (they include the aggregates
-metrics.csv and index.html, so it still plans nearly everything); `--batch evaluate=1/10` with the
-target results/eval/metrics.csv plans the first tenth of the (source, target) pairs.
+small demo mesh (DAG building reads no mesh), with the default settings, under which more than
+`batch.min_targets` targets run in chunks (tritex.runtime.batch). Every figure is one
+`snakemake -n --quiet rules host` process from start to exit, measured with /usr/bin/time (wall
+seconds, peak RSS), and a cluster-mode start until its first submission. Up to 1,000 targets the
+per-target plan (chunking off) is measured beside it, for comparison.
 `--profile N` also runs cProfile on the full dry run at size N and prints where the time goes:
 per snakemake phase, in this repository's code, and the top functions by own time.
 """
@@ -34,8 +34,9 @@ import reporting  # noqa: E402  (benchmarks/reporting.py, beside this script)
 MESH = REPO / "resources" / "demo" / "fish" / "clownfish.glb"
 
 
-def make_project(root: Path, n_targets: int, n_sources: int) -> Path:
-    """A project whose config lists n_sources sources and n_targets targets, all one mesh."""
+def make_project(root: Path, n_targets: int, n_sources: int, changes: dict | None = None) -> Path:
+    """A project whose config lists n_sources sources and n_targets targets, all one mesh (`changes`:
+    sections added to its config)."""
     meshes = root / "meshes"
     meshes.mkdir(parents=True)
     shutil.copy(MESH, meshes / "base.glb")
@@ -44,9 +45,15 @@ def make_project(root: Path, n_targets: int, n_sources: int) -> Path:
         os.symlink("base.glb", root / path)
     sources = {k: v for k, v in names.items() if k.startswith("s")}
     targets = {k: v for k, v in names.items() if k.startswith("t")}
-    config = {"preset": "cpu", "categories": {"fish": {"sources": sources, "targets": targets}}, "scenes": {}}
+    config = {"preset": "cpu", "categories": {"fish": {"sources": sources, "targets": targets}}, "scenes": {}} | (changes or {})
     (root / "config.yaml").write_text(yaml.safe_dump(config))
     return root
+
+
+def set_config(root: Path, changes: dict) -> None:
+    config = yaml.safe_load((root / "config.yaml").read_text())
+    config = {k: v for k, v in config.items() if k != "batch"} | changes
+    (root / "config.yaml").write_text(yaml.safe_dump(config))
 
 
 def snakemake_cmd(work: Path, *extra) -> list[str]:
@@ -63,11 +70,11 @@ def measure(cmd: list[str]) -> tuple[float, float, int]:
     return float(wall), int(rss_kb) / 1024, int(total[-1]) if total else 0
 
 
-PLANS = (  # (label, extra snakemake arguments)
-    ("dry run, everything (`snakemake -n`)", ()),
-    ("dry run, `--batch all=1/10`", ("--batch", "all=1/10")),
-    ("dry run, `--batch evaluate=1/10 results/eval/metrics.csv`", ("--batch", "evaluate=1/10", "results/eval/metrics.csv")),
+PLANS = (  # (label, config changes, extra snakemake arguments)
+    ("dry run, everything (`snakemake -n`), default settings", {}, ()),
+    ("dry run, everything, per-target jobs (`batch: {min_targets: 1000000}`)", {"batch": {"min_targets": 1_000_000}}, ()),
 )
+PER_TARGET_UP_TO = 1000  # the per-target plan is measured up to this size (5,000 targets took 269 s and 2.3 GB)
 PHASES = (  # (label, file suffix, function name) of the snakemake steps a dry run spends its time in
     ("parse Snakefile + rules (incl. common.smk top level)", "snakemake/workflow.py", "include"),
     ("build DAG", "snakemake/dag.py", "init"),
@@ -125,33 +132,37 @@ def profile(work: Path, top: int = 15) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", type=int, nargs="*", default=[1000, 5000])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[1000, 10000, 50000])
     ap.add_argument("--sources", type=int, default=3)
     ap.add_argument("--profile", type=int, help="also profile the full dry run at this size")
     args = ap.parse_args()
+    reporting.calibration()  # first thing, on the idle machine
 
-    rows, full_jobs = [], 0
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in sorted(set(args.sizes) | ({args.profile} if args.profile else set())):
             work = make_project(Path(tmp) / f"n{n}", n, args.sources)
             if n in args.sizes:
-                for label, extra in PLANS:
+                for label, changes, extra in PLANS:
+                    if changes and n > PER_TARGET_UP_TO:
+                        continue
+                    set_config(work, changes)
                     wall, rss, jobs = measure(snakemake_cmd(work, *extra))
                     rows.append((n, label, jobs, wall, rss))
-                    full_jobs = jobs if not extra else full_jobs
                     print(f"  {n} targets, {label}: {jobs} jobs, {wall:.1f} s, {rss:.0f} MB", file=sys.stderr, flush=True)
-                for label, extra in (("", ()), (", --scheduler greedy", ("--scheduler", "greedy"))):
-                    wall, rss = first_submission(work, *extra)
-                    rows.append((n, f"cluster run: start until the first job is submitted{label}", full_jobs, wall, rss))
-                    print(f"  {n} targets, first submission{label} after {wall:.1f} s, {rss:.0f} MB", file=sys.stderr, flush=True)
+                set_config(work, {})
+                wall, rss = first_submission(work)
+                planned = next(r[2] for r in rows if r[0] == n and r[1] == PLANS[0][0])
+                rows.append((n, "cluster run, default settings: start until the first job is submitted", planned, wall, rss))
+                print(f"  {n} targets, first submission after {wall:.1f} s, {rss:.0f} MB", file=sys.stderr, flush=True)
             if n == args.profile:
                 print(profile(work), file=sys.stderr, flush=True)
 
-    table = [{"targets": f"{n:,}", "plan": label, "jobs": f"{jobs:,}", "wall (s)": f"{wall:.1f}", "peak RSS (MB)": f"{rss:,.0f}",
-              "ms per job": f"{1000 * wall / max(jobs, 1):.2f}"} for n, label, jobs, wall, rss in rows]
+    table = [{"targets": f"{n:,}", "plan": label, "jobs": f"{jobs:,}", "jobs per target": f"{jobs / n:.2f}", "wall (s)": f"{wall:.1f}",
+              "peak RSS (MB)": f"{rss:,.0f}", "ms per job": f"{1000 * wall / max(jobs, 1):.2f}"} for n, label, jobs, wall, rss in rows]
     reporting.print_report("dag", [
         f"\nDAG build, {args.sources} sources, one category, preset cpu: dry runs (`snakemake -n`) and a cluster-mode start\n",
-        reporting.Table("dag", table, right=["targets", "jobs", "wall (s)", "peak RSS (MB)", "ms per job"]),
+        reporting.Table("dag", table, right=["targets", "jobs", "jobs per target", "wall (s)", "peak RSS (MB)", "ms per job"]),
     ])
 
 

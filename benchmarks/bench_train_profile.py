@@ -17,10 +17,11 @@ tuner do is bench_train_load.py's subject.
 Part 2 (`--command`): the whole `tritex train` command on the demo source with the cpu preset and
 its preprocessing variants (5, --quick 1), in a fresh process: wall time, the command's own
 "seconds:" breakdown (source mesh, variants, view bank, nn reference, steps, pictures, checkpoint;
-the rest of the wall time is interpreter start and imports), peak RSS. --rev REV runs the same
-command from a `git archive` of REV too (e.g. --rev main for before/after; one after the other,
-so run it on a quiet machine), each revision with
-its own thread set-up (main: libgomp's default spin, no thread tuner).
+the rest of the wall time is interpreter start and imports), peak RSS, and the wall time as a multiple
+of the run's calibration (benchmarks/calibrate.py, measured at the start, so it carries to other
+machines). --rev REV runs the same command from a `git archive` of REV too (e.g. --rev main for
+before/after; one after the other, so run it on a quiet machine), each revision with its own thread
+set-up (main: libgomp's default spin, no thread tuner).
 The goal (issue 16): <= 5 minutes for the cpu preset on a <= 20k-face source on 2 idle cores.
 
 Run: .venv/bin/python benchmarks/bench_train_profile.py [--quick] [--steps 20] [--rounds 3]
@@ -213,6 +214,7 @@ def main(argv=None):
     p.add_argument("--train-steps", type=int, help="with --command: --steps of the command (default the preset's; quick 50)")
     p.add_argument("--variants", type=int, help="with --command: preprocessing variants (default the preset's 5; quick 1)")
     a = p.parse_args(argv)
+    reporting.calibration()  # first, on the machine as the run finds it; the results file and "× calibration" use it
     benchenv.set_threads(a.threads)
     from tritex.config.loading import resolve
     from tritex.runtime.threads import settings as thread_settings
@@ -243,12 +245,14 @@ def main(argv=None):
             load = os.getloadavg()[0]
             row = run_command(code, files, features, transforms, work / f"model_{re.sub(r'[^A-Za-z0-9]', '_', name)}.pt",
                               train_steps, a.threads, a.head)
-            cmd_rows.append({"code": name, "load_avg": load, **row})
+            cmd_rows.append({"code": name, "load_avg": load, "wall_s": row["wall_s"],
+                             "× calibration": reporting.times_calibration(row["wall_s"]), **row})
             print(f"# command {name}: {row['wall_s']:.1f} s", file=sys.stderr, flush=True)
         steps_label = train_steps or resolve({"preset": "cpu"})["train"]["steps"]
         md += [
             f"## The whole `tritex train` command ({steps_label} steps, {count} preprocessing variants, {a.threads} threads)\n",
-            reporting.Table("command", cmd_rows, digits={k: 1 for k in cmd_rows[0] if k.endswith("_s")} | {"load_avg": 2, "peak_rss_mb": 0}),
+            reporting.Table("command", cmd_rows, digits={k: 1 for k in cmd_rows[0] if k.endswith("_s")}
+                           | {"load_avg": 2, "peak_rss_mb": 0, "× calibration": 0}),
             f"Goal: <= 300 s on 2 idle cores for {steps_label} steps: "
             + ", ".join(f"{r['code']} {'met' if r['wall_s'] <= 300 else 'NOT met'}" for r in cmd_rows) + ".\n",
         ]

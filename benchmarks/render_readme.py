@@ -5,8 +5,12 @@
 
 A block is `<!-- bench:NAME:start -->` ... `<!-- bench:NAME:end -->`; everything between the markers is
 generated. NAME is `<results file>.<table>` (that table, as the benchmark printed it),
-`<results file>.meta` (where and when it was measured, from what command), or one of the sentences and
-composite tables in BLOCKS below, which quote the files' `values` and tables. Each benchmark writes
+`<results file>.meta` (where and when it was measured, from what command), `<results file>.calibration`
+(the run's calibration figure, benchmarks/calibrate.py), or one of the sentences and composite tables
+in BLOCKS below, which quote the files' `values` and tables. A results file that records its run's
+calibration (`meta["calibration"]`) has its times quoted as seconds and as multiples of that figure
+("302 s (154× calibration)"), which carry to another machine: multiply by its own figure. Files
+measured before the calibration existed render as they did. Each benchmark writes
 its results file (`benchmarks/reporting.py::write_results`); `benchmarks/run_all.py` runs them all.
 Prose outside the blocks carries no measured numbers. Stdlib only, so the test runs it in no time.
 """
@@ -87,10 +91,35 @@ def rows(table: dict) -> list[dict]:
     return [dict(zip(table["columns"], r)) for r in table["rows"]]
 
 
+def _calibration_s(res: dict, name: str) -> float | None:
+    """The calibration figure recorded with `name`'s results (None for files measured before it existed)."""
+    recorded = _doc(res, name)["meta"].get("calibration")
+    return float(recorded["seconds"]) if recorded else None
+
+
+def seconds(res: dict, name: str, value: float, unit: str = "× calibration") -> str:
+    """"302 s (154× calibration)": a time of `name`'s run in seconds and as a multiple of its calibration."""
+    figure = _calibration_s(res, name)
+    return f"{value:.0f} s" + (f" ({value / figure:.0f}{unit})" if figure else "")
+
+
+def calibration(res: dict, name: str) -> str:
+    """The `<results file>.calibration` block: the run's figure, and how a reader scales it to their machine."""
+    c = _doc(res, name)["meta"].get("calibration")
+    if not c:
+        raise Missing(f"benchmarks/results/{name}.json records no calibration (measured before benchmarks/calibrate.py): "
+                      "rerun its benchmark")
+    return (f"*Calibration of this run: {c['seconds']:.2f} s ({c['cpu']}, {c['threads']} threads). "
+            "`python benchmarks/calibrate.py` prints your machine's figure; multiply a multiple by it to know what to expect.*")
+
+
 def meta(res: dict, name: str) -> str:
     d = _doc(res, name)
     m = d["meta"]
-    where = ", ".join(x for x in (m.get("date"), m.get("machine"), f"load average {m['load_average']}" if m.get("load_average") else "") if x)
+    cal = m.get("calibration")
+    where = ", ".join(x for x in (m.get("date"), m.get("machine"),
+                                  f"load average {m['load_average']}" if m.get("load_average") else "",
+                                  f"calibration {cal['seconds']:.2f} s (`benchmarks/calibrate.py`)" if cal else "") if x)
     line = f"*Measured by `{m['command']}`: {where}. Results file `benchmarks/results/{name}.json`"
     if not d.get("source", "").startswith("measured by"):
         line += f" ({d['source']})"
@@ -106,10 +135,17 @@ def demo(res):
         return ("The demo's run time on 2 cores is measured by `benchmarks/bench_demo.py` (a fresh work folder, "
                 "`snakemake --cores 2`; `run_all.py` runs it): no run of it is recorded at this commit.")
     m, v = _doc(res, "demo")["meta"], _doc(res, "demo")["values"]
-    minutes, seconds = divmod(round(v["wall_s"]), 60)
-    train = ", ".join(f"{s} {t:.0f} s" for s, t in sorted(v["train_s"].items()))
-    return (f"From a fresh work folder, `snakemake --cores 2` ran the demo's {v['jobs']} jobs in {minutes} min {seconds} s "
-            f"({m['date']}, load average {m['load_average']}; the train jobs: {train}). " + meta(res, "demo"))
+    minutes, secs = divmod(round(v["wall_s"]), 60)
+    figure = _calibration_s(res, "demo")
+    wall = f"{minutes} min {secs} s" + (f" ({v['wall_s'] / figure:.0f}× calibration)" if figure else "")
+    train = ", ".join(f"{s} {seconds(res, 'demo', t, '×')}" for s, t in sorted(v["train_s"].items()))
+    alone = ""
+    if "alone_ratio" in v:
+        worst = max(v["alone_ratio"], key=v["alone_ratio"].get)
+        alone = (f"; in the workflow each took at most {v['alone_ratio'][worst]:.2f}x the time of its command run alone "
+                 f"({worst}; goal <= 1.15x)")
+    return (f"From a fresh work folder, `snakemake --cores 2` ran the demo's {v['jobs']} jobs in {wall} "
+            f"({m['date']}, load average {m['load_average']}; the train jobs: {train}{alone}). " + meta(res, "demo"))
 
 
 def correspondence_missing(res):
@@ -299,8 +335,8 @@ def ablation_train(res):
 
 
 def _full_dry_runs(res) -> list[dict]:
-    """bench_dag's rows of the dry runs that plan everything, one per project size."""
-    return [r for r in rows(_table(res, "dag", "dag")) if r["plan"].startswith("dry run, everything")]
+    """bench_dag's rows of the dry runs that plan everything with the default settings, one per project size."""
+    return [r for r in rows(_table(res, "dag", "dag")) if r["plan"].startswith("dry run, everything") and "per-target" not in r["plan"]]
 
 
 def dag_sentence(res):
@@ -310,11 +346,10 @@ def dag_sentence(res):
 
 
 def dag_per_target(res):
-    """docs/cluster.md: jobs each target adds, from the full dry runs of the two largest sizes."""
-    d = {_count(r["targets"]): _count(r["jobs"]) for r in _full_dry_runs(res)}
-    small, large = sorted(d)[-2:]
-    per = (d[large] - d[small]) / (large - small)
-    return f"Each target adds {per:.0f} jobs for the 3 sources of this project ({d[large]:,} jobs at {large:,} targets)."
+    """docs/cluster.md: jobs per target with the default settings, at the largest size measured."""
+    largest = max(_full_dry_runs(res), key=lambda r: _count(r["targets"]))
+    return (f"With the default settings a run of {largest['targets']} targets and 3 sources plans {largest['jobs']} jobs, "
+            f"{largest['jobs per target']} per target.")
 
 
 def _keypoint_summary(res) -> dict:
@@ -392,6 +427,8 @@ def _render_block(name: str, res: dict) -> str:
     file, _, part = name.partition(".")
     if part == "meta":
         return meta(res, file)
+    if part == "calibration":
+        return calibration(res, file)
     if part:
         return markdown(_table(res, file, part))
     raise Missing(f"unknown block {name!r}")

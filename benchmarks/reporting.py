@@ -6,6 +6,11 @@ Every benchmark writes `results/bench/<name>.md` (its report: headings and prose
 The report shows them as markdown, and the results file benchmarks/results/<name>.json, from which
 benchmarks/render_readme.py renders README.md's figures, stores each by its name cell for cell as
 the report shows it: `tables: {NAME: {"columns": [...], "rows": [[cell, ...], ...]}}`.
+
+Every results file also records `meta["calibration"]`, the figure of benchmarks/calibrate.py's fixed
+workload measured in the same process run (`calibration`, once per process): a benchmark that quotes
+its times as multiples of it (`times_calibration`) measures it first thing, the others when their
+results file is written; either way it is the same run on the same machine as the figures beside it.
 """
 
 from __future__ import annotations
@@ -24,7 +29,23 @@ from pathlib import Path
 import numpy as np
 
 from benchenv import BENCH_DIR, REPO, RESULTS_DIR
+from calibrate import calibrate, cpu_model, describe
 from tritex.runtime.atomic import write_bytes_atomic
+
+_CALIBRATION: dict = {}
+
+
+def calibration() -> dict:
+    """This process's calibration (`calibrate.calibrate`, 2 threads), measured at the first call: the
+    run's times divided by it carry to other machines."""
+    if not _CALIBRATION:
+        _CALIBRATION.update(calibrate(2))
+    return dict(_CALIBRATION)
+
+
+def times_calibration(seconds: float) -> float:
+    """`seconds` as a multiple of this run's calibration figure (the "× calibration" columns)."""
+    return seconds / calibration()["seconds"]
 
 
 def fmt_rows(rows: list[dict], digits: dict | None = None) -> list[dict]:
@@ -127,8 +148,8 @@ def print_report(name: str, blocks: list, values: dict | None = None, sep: str =
 def write_results(name: str, tables=(), values: dict | None = None, quick: bool = False, out_dir=None) -> Path:
     """benchmarks/results/<name>.json: `tables` (each `Table` under its name, cells as the report shows
     them; a table without rows is left out), `values` (figures README.md's sentences quote) and where
-    they come from (machine, date, load, command line, git commit). A --quick run writes to
-    <out_dir>/results/ instead: tiny runs never replace the committed figures."""
+    they come from (machine, date, load, command line, git commit, this run's calibration). A --quick
+    run writes to <out_dir>/results/ instead: tiny runs never replace the committed figures."""
     stored = {}
     for t in tables:
         if t.name in stored:
@@ -148,6 +169,7 @@ def write_results(name: str, tables=(), values: dict | None = None, quick: bool 
             "load_average": machine["load average (1, 5, 15 min)"],
             "command": command,
             "git_commit": machine["tritex"],
+            "calibration": calibration(),
         },
         "tables": stored,
         "values": values or {},
@@ -165,12 +187,7 @@ def machine_description() -> dict:
     """CPU model, cores, RAM, library versions, date and load: the context of every figure."""
     import torch
 
-    cpu = "unknown"
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+    cpu = cpu_model()
     mem_gb = float("nan")
     with contextlib.suppress(OSError, StopIteration):
         kb = next(int(l.split()[1]) for l in Path("/proc/meminfo").read_text().splitlines() if l.startswith("MemTotal:"))
@@ -195,4 +212,6 @@ def machine_description() -> dict:
 
 
 def machine_markdown() -> str:
-    return table([{"item": k, "value": v} for k, v in machine_description().items()])
+    """The machine section of a report: `machine_description` and this run's calibration."""
+    items = machine_description() | {"calibration (benchmarks/calibrate.py)": describe(calibration())}
+    return table([{"item": k, "value": v} for k, v in items.items()])

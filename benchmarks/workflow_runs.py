@@ -1,10 +1,12 @@
 """The repository's Snakemake workflow as a benchmark drives it: its config, a run, the train rule's
-settings, and the jobs' own figures (Snakemake's benchmark TSVs), per job and per rule."""
+settings, the jobs' own figures (Snakemake's benchmark TSVs), per job and per rule, and a finished
+job's recorded command run again alone."""
 
 from __future__ import annotations
 
 import csv
 import json
+import re
 import subprocess
 import sys
 import time
@@ -86,3 +88,72 @@ def rule_summary(jobs: list[dict]) -> list[dict]:
         out.append({"rule": "ALL", "jobs": len(jobs), "sum_s": float(sum(total)), "mean_s": float(np.mean(total)),
                     "max_s": float(max(total)), "max_rss_mb": float(np.nanmax([r["max_rss_mb"] for r in out]))})
     return out
+
+
+def stage_shares(jobs: list[dict]) -> list[dict]:
+    """`rule_summary` with each stage's share of the summed job time, largest first (ALL last)."""
+    summary = rule_summary(jobs)
+    if not summary:
+        return []
+    total = summary[-1]["sum_s"]
+    stages = sorted(summary[:-1], key=lambda r: -r["sum_s"])
+    return [{"stage": r["rule"], "jobs": r["jobs"], "job_s": r["sum_s"],
+             "share_pct": 100 * r["sum_s"] / total if total else float("nan"),
+             "mean_s": r["mean_s"], "max_s": r["max_s"], "max_rss_mb": r["max_rss_mb"]} for r in [*stages, summary[-1]]]
+
+
+def recorded_commands(work: Path, rule: str) -> list[dict]:
+    """The shell commands Snakemake ran for `rule`'s jobs in `work`, as its metadata recorded them
+    (`--detailed-summary`): what ran, not a rebuild. One entry per job: `command`, `outputs`, `logs`
+    and `job`, the job's name in `job_benchmarks` (its log path under results/logs, as the
+    workflow's rules name logs and benchmarks alike)."""
+    work = Path(work)
+    cmd = snakemake_command(work, "--cores", 1, "--configfile", work / "config.yaml", "--detailed-summary")
+    proc = subprocess.run(cmd, env=thread_env(), capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.exit(f"snakemake --detailed-summary failed in {work}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    lines = proc.stdout.splitlines()
+    start = next((i for i, line in enumerate(lines) if line.startswith("output_file\t")), None)
+    if start is None:
+        raise RuntimeError(f"no summary table in snakemake --detailed-summary's output in {work}:\n{proc.stdout[-2000:]}")
+    columns = lines[start].split("\t")
+    jobs: dict[str, dict] = {}
+    for line in lines[start + 1:]:
+        row = dict(zip(columns, line.split("\t")))
+        if row.get("rule") != rule or row.get("shellcmd", "-") == "-":
+            continue
+        job = jobs.setdefault(row["shellcmd"], {"command": row["shellcmd"], "outputs": [], "logs": []})
+        job["outputs"].append(row["output_file"])
+        job["logs"] = [log for log in row["log-file(s)"].split(",") if log != "-"]
+    for job in jobs.values():
+        if not job["logs"] or not job["logs"][0].startswith("results/logs/"):
+            raise RuntimeError(f"{rule} job without a log under results/logs: {job['command']}")
+        job["job"] = str(Path(job["logs"][0]).relative_to("results/logs").with_suffix(""))
+    return list(jobs.values())
+
+
+def run_alone(work: Path, job: dict, scratch: Path) -> float:
+    """Wall seconds of `job`'s recorded command run again by itself in `work`, its outputs and logs moved
+    under `scratch` (its inputs are the workflow's own). The environment is the one Snakemake gave the job:
+    `run_snakemake`'s, with the thread variables Snakemake sets to the job's threads (its `--threads`)."""
+    work, scratch = Path(work), Path(scratch).resolve()
+    paths = sorted({*job["outputs"], *job["logs"]}, key=len, reverse=True)
+    pattern = re.compile(r"(?<![\w/.-])(" + "|".join(map(re.escape, paths)) + r")(?![\w/.-])")
+    command, moved = pattern.subn(lambda m: str(scratch / m.group(1)), job["command"])
+    if not moved:
+        raise RuntimeError(f"none of {paths} in the recorded command, so it would overwrite the workflow's files: {command}")
+    for path in paths:
+        (scratch / path).parent.mkdir(parents=True, exist_ok=True)
+        (scratch / path).unlink(missing_ok=True)
+    threads = re.search(r"--threads (\d+)", command)
+    env = thread_env()
+    if threads:
+        env.update({var: threads.group(1) for var in ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                                      "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")})
+    start = time.perf_counter()
+    proc = subprocess.run(["bash", "-c", "set -euo pipefail; " + command], cwd=work, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if proc.returncode != 0:
+        logs = "".join((scratch / log).read_text()[-3000:] for log in job["logs"] if (scratch / log).exists())
+        raise RuntimeError(f"{job['job']} failed when run alone:\n{command}\n{proc.stderr[-2000:]}{logs}")
+    return seconds

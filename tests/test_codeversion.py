@@ -64,7 +64,7 @@ def test_every_rule_versions_the_subcommand_it_runs():
         for block in re.split(r"(?m)^(?=(?:rule|checkpoint|use rule) )", smk.read_text()):
             own = re.match(r"(?:rule|checkpoint) (\w+):", block)
             parent = re.match(r"use rule (\w+) as", block)
-            shell = re.search(r'"tritex ([a-z-]+) ', block)
+            shell = re.search(r'(?:"|\| )tritex ([a-z-]+) ', block)  # the shell's command, or what a printf feeds
             if own and shell:
                 shells[own.group(1)] = shell.group(1)
             for named in re.findall(r'version=CODE_VERSION\["([a-z-]+)"\]', block):

@@ -290,3 +290,18 @@ def test_failure_message_reads_only_the_error_block(tmp_path):
     assert failure_message(tmp_path, 1) == (
         f"the workflow failed (exit 1): job normalize failed, see {tmp_path / 'results/logs/bad.log'} "
         "(tritex normalize: error: bad.off: 1 vertices have NaN)")
+
+
+@pytest.mark.slow  # a whole one-shot run: about 40 s on an idle Xeon
+def test_a_chunked_run_writes_the_good_targets_and_names_the_broken_one(tmp_path):
+    bad = tmp_path / "bad.off"
+    bad.write_text("OFF\n4 2 0\n0 0 0\n1 0 0\nnan 1 0\n0 0 1\n3 0 1 2\n3 0 1 3\n")
+    out = tmp_path / "out"
+    chunked = TINY | {"transfer": {"align": "none"}, "batch": {"min_targets": 0}}  # both targets in one chunk
+    proc = subprocess.run(run_cmd(out, chunked, SHARK, bad), env=tool_env(), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"tritex run: error: RuntimeError: 1 of 2 targets failed (1 written to {out}): {bad}: "), last
+    assert "NaN or infinite coordinates" in last
+    assert "2/2 targets (1 failed)" in proc.stderr  # the progress line, once the transfer chunk finished
+    assert trimesh.load(out / "shark.glb", force="mesh").faces.shape[0] > 0 and not (out / "bad.glb").exists()

@@ -83,6 +83,9 @@ RERUNS = {
     "limits.max_texture_pixels": (4096 * 4096, set()),
     "limits.max_images": (64, set()),
     "limits.max_instanced_faces": (1_000_000, set()),
+    "batch.targets": (7, set()),  # the tiny project is below min_targets: no chunks
+    "batch.min_targets": (500, set()),
+    "report.targets": (0, {"gallery"}),  # no target shown: the gallery's rows change
 }
 
 # Why a file would be made again for a reason of its own (`snakemake --summary`'s status column);

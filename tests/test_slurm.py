@@ -19,6 +19,7 @@ import socket
 import subprocess
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import h5py
@@ -263,3 +264,32 @@ def test_cancelled_job_is_retried_and_the_run_completes(fault_run):
     assert [(j["State"].split()[0], j["ReqMem"]) for j in transfer] == [("CANCELLED", "4000M"), ("COMPLETED", "8000M")]
     mesh = trimesh.load(work / TRANSFER, force="mesh")
     assert len(mesh.faces) > 0 and mesh.visual.material.baseColorTexture is not None
+
+
+def test_a_chunked_run_is_one_slurm_job_per_chunk_and_stage(cluster, tmp_path_factory):
+    """Three targets in chunks of about two, the network's transfer: every chunk job of the DAG is one
+    Slurm job that completed, no per-target job of a chunked target was submitted, and the targets'
+    files are the chunk manifests' outputs."""
+    work = tiny_project(tmp_path_factory.mktemp("slurm-chunks"))
+    config = yaml.safe_load((work / "config.yaml").read_text())
+    for name in ("pig", "cow"):
+        shutil.copy(REPO / "resources" / "demo" / "quadrupeds" / f"{name}.glb", work / "meshes" / f"{name}.glb")
+        config["categories"]["fish"]["targets"][name] = f"meshes/{name}.glb"
+    config["batch"] = {"min_targets": 0, "targets": 2}
+    (work / "config.yaml").write_text(yaml.safe_dump(config))
+    target = "results/eval/metrics.csv"
+    proc = subprocess.run(snakemake_slurm(work, slurm_profile(work.parent), target), env=cluster, capture_output=True,
+                          text=True, timeout=1500)
+    jobs = sacct(cluster, run_id_of(proc))
+    assert all(j["State"] == "COMPLETED" for j in jobs), jobs
+    rules = Counter(j["rule"] for j in jobs)
+    manifests = sorted((work / "results/chunks").glob("*/*.json"))
+    stages = {p.parent.name for p in manifests}
+    # what metrics.csv needs of 2 chunks: 5 stages each (the network's transfer needs no correspondence)
+    assert stages == {"normalize", "simplify", "features", "transfer-network", "evaluate-network"}
+    assert rules["chunk"] == len(manifests) == 2 * len(stages)
+    assert rules["normalize"] == rules["simplify"] == rules["features"] == 1  # the source's; the targets ran in chunks
+    for t in ("shark", "pig", "cow"):
+        assert (work / f"results/transfer/fish/clownfish/{t}.glb").stat().st_size > 1000
+    rows = (work / "results/eval/metrics.csv").read_text().splitlines()
+    assert len(rows) == 4, rows

@@ -389,7 +389,8 @@ def _sheet(p):
 @command("gallery", "HTML gallery (index.html): 3D viewers of every result and the report pictures; opens from disk")
 def _gallery(p):
     p.add_argument("out_dir")
-    p.add_argument("--layout", required=True, help="JSON list of sections: {title, text, rows: [{label, pair, models, pictures}], images: [{path, caption}]}")
+    p.add_argument("--layout", required=True, help="JSON list of sections: {title, text, rows: [{label, pair, models, pictures}], "
+                                                   "images: [{path, caption}]}, or - to read it from stdin")
     p.add_argument("--metrics", help="metrics CSV to show as a table")
     p.add_argument("--summary", help="summary CSV (category averages) to show as a table")
     p.add_argument("--scores", help="metrics CSV whose rows are shown beside each pair's viewers")
@@ -406,7 +407,7 @@ def _gallery(p):
             with open(path, newline="") as fh:
                 return list(csv.DictReader(fh))
 
-        sections = json.loads(a.layout)
+        sections = json.loads(sys.stdin.read() if a.layout == "-" else a.layout)
         for title, path in (("Metrics summary", a.summary), ("Metrics per pair", a.metrics)):
             if path:
                 sections.append({"title": title, "table": read_csv(path)})
@@ -531,7 +532,8 @@ def _evaluate_pair(p):
 
 @command("evaluate", "collect pair scores into metrics.csv and a per-category summary (category means, then their mean)")
 def _evaluate(p):
-    p.add_argument("pairs", nargs="+", help="JSON files from evaluate-pair")
+    p.add_argument("pairs", nargs="*", help="JSON files from evaluate-pair")
+    p.add_argument("--chunks", nargs="*", default=[], help="manifests of evaluate-pair chunks (tritex batch): their pairs that were scored")
     p.add_argument("--metrics", required=True, help="output metrics.csv")
     p.add_argument("--summary", required=True, help="output summary.csv")
     p.add_argument("--markdown", help="output summary table in markdown")
@@ -541,14 +543,61 @@ def _evaluate(p):
 
         from tritex.eval.evaluate import METRIC_COLUMNS, markdown_table, write_table
         from tritex.runtime.atomic import write_bytes_atomic
+        from tritex.runtime.batch import produced
 
-        rows = [json.loads(open(path).read()) for path in a.pairs]
+        paths = list(a.pairs) + produced(a.chunks)
+        if not paths:
+            raise ValueError("no pair scores to collect: give evaluate-pair JSON files or chunk manifests")
+        rows = [json.loads(open(path).read()) for path in paths]
         table = write_table(rows, a.metrics, a.summary)
         keys = [k for k in METRIC_COLUMNS if any(k in r for r in rows)]
         md = markdown_table(table["summary"], ["category", "method", "pairs", *keys])
         if a.markdown:
             write_bytes_atomic(a.markdown, md.encode())
         print(md)
+
+    return run
+
+
+@command("batch", "run one stage's per-target commands for a chunk of targets in this process, each cached and failing on its own")
+def _batch(p):
+    p.add_argument("stage", help="the stage's name, recorded in the manifest")
+    p.add_argument("manifest", help="output JSON: every item's status (done, kept, failed, skipped) and error")
+    p.add_argument("--items", required=True,
+                   help="JSON list of {name, target, argv, inputs, outputs}, or - to read it from stdin")
+    p.add_argument("--stamps", required=True, help="folder of the items' stamps (what each output was made from)")
+    p.add_argument("--code-version", required=True, help="the stage's code version, part of every stamp")
+    p.add_argument("--after", nargs="*", default=[], help="manifests of the stages this one reads (why an input is missing)")
+    p.add_argument("--item-args", default="", help="arguments added to every item's command that change how it runs, "
+                                                   "not what it writes (not part of the stamps)")
+
+    def run(a):
+        import json
+        import shlex
+
+        from tritex.runtime.batch import run_chunk
+
+        items = json.loads(sys.stdin.read() if a.items == "-" else a.items)
+        runtime = shlex.split(a.item_args) + (["--threads", str(a.threads)] if a.threads else [])
+        run_chunk(main, a.stage, items, a.manifest, a.stamps, a.code_version, runtime_args=runtime, after=a.after)
+
+    return run
+
+
+@command("failures", "list the targets that failed in chunked stages, each once, with the stage and the error")
+def _failures(p):
+    p.add_argument("manifests", nargs="*", help="chunk manifests (tritex batch), in stage order")
+    p.add_argument("--out", required=True, help="output CSV: target, stage, item, error")
+
+    def run(a):
+        from tritex.runtime.batch import collect_failures
+        from tritex.runtime.errors import warn
+
+        rows = collect_failures(a.manifests, a.out)
+        if rows:
+            warn(f"{len(rows)} target(s) failed, listed in {a.out}: " + ", ".join(sorted(r["target"] for r in rows)[:10])
+                 + (" ..." if len(rows) > 10 else ""))
+        print(f"{len(rows)} failed targets -> {a.out}")
 
     return run
 

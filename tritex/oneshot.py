@@ -155,20 +155,36 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
     with exclusive_use(out_dir) as lock:
         check_no_foreign_files(out_dir, list(finals.values()))
         write_config(config_path, config)
-        follower = Follower(out_dir / "results" / "logs" / "tritex-run.log")  # only once the folder is ours
+        # only once the folder is ours
+        follower = Follower(out_dir / "results" / "logs" / "tritex-run.log", workdir=out_dir, targets=len(chosen))
         unlock_if_stale(out_dir, base)
-        code = run_workflow([*base, "--cores", str(cores), "--rerun-incomplete", "--printshellcmds", *extra_args,
-                             *(str(p.relative_to(out_dir)) for p in wanted.values())], lock, follower.feed)
+        code = run_workflow([*base, "--cores", str(cores), "--rerun-incomplete", "--printshellcmds", *extra_args, "transfers"],
+                            lock, follower.feed)
         follower.finish(code)
         if code != 0:
             raise RuntimeError(failure_message(out_dir, code))
         method = resolved["transfer"]["method"]
-        for name, result in wanted.items():
-            check_transfer(result, method, src_name)
+        made = [name for name in wanted if wanted[name].is_file()]
+        recorded = chunk_failures(out_dir)
+        failed = {n: recorded.get(n, {"error": "no result was written"}) for n in wanted if n not in made}
+        for name in made:
+            check_transfer(wanted[name], method, src_name)
             with atomic_path(finals[name]) as tmp:
-                shutil.copyfile(result, tmp)
-        record_handed_out(out_dir, list(finals.values()))
+                shutil.copyfile(wanted[name], tmp)
+        record_handed_out(out_dir, [finals[name] for name in made])
+        if failed:
+            listed = "; ".join(f"{chosen[n]}: {failed[n]['error']}" for n in sorted(failed)[:5])
+            raise RuntimeError(f"{len(failed)} of {len(chosen)} targets failed ({len(made)} written to {display_path(out_dir)}): "
+                               f"{listed}{' ...' if len(failed) > 5 else ''}")
     return list(finals.values())
+
+
+def chunk_failures(out_dir: Path) -> dict[str, dict]:
+    """Target -> its failure, as the folder's chunk manifests record it (a chunked run goes on past a
+    broken target; per-target jobs stop the run instead)."""
+    from tritex.runtime.batch import earlier_failures
+
+    return earlier_failures(sorted((out_dir / "results" / "chunks").glob("transfer-*/*.json")))
 
 
 def write_config(path: Path, config: dict) -> None:

@@ -161,6 +161,23 @@ class Limits:
 
 
 @dataclass(frozen=True)
+class Batch:
+    """Whole datasets: above `min_targets` targets, the per-target stages run one job per chunk of
+    about `targets` targets (tritex.runtime.batch), which keeps the DAG small enough to plan."""
+
+    targets: int = 50
+    min_targets: int = 200
+
+
+@dataclass(frozen=True)
+class Report:
+    """The gallery shows the first `targets` targets of each category (every target is still scored
+    in metrics.csv); their pictures are the only per-target ones made."""
+
+    targets: int = 50
+
+
+@dataclass(frozen=True)
 class Settings:
     simplify: Simplify = field(default_factory=Simplify)
     augment: Augment = field(default_factory=Augment)
@@ -172,6 +189,8 @@ class Settings:
     transfer: Transfer = field(default_factory=Transfer)
     evaluation: Evaluation = field(default_factory=Evaluation)
     limits: Limits = field(default_factory=Limits)
+    batch: Batch = field(default_factory=Batch)
+    report: Report = field(default_factory=Report)
 
 
 SECTIONS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Settings))

@@ -148,6 +148,8 @@ def write_table(rows: list[dict], metrics_csv, summary_csv) -> dict:
 
     keys = [k for k in METRIC_COLUMNS if any(k in r for r in rows)]
     head = ["category", "source", "target", "method"]
+    # one order whatever order the pair files came in (per-target jobs or chunks)
+    rows = sorted(rows, key=lambda r: (str(r.get("method", "network")), *(str(r.get(k, "")) for k in head[:3])))
 
     def to_csv(records, columns) -> bytes:
         buf = io.StringIO()

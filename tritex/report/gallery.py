@@ -35,8 +35,8 @@ VIEWER_ORBIT = "35deg 70deg auto"  # the viewers' first view: three-quarter from
 SECTION_KEYS = {"title", "text", "images", "table", "rows"}
 IMAGE_KEYS = {"path", "caption"}
 ROW_KEYS = {"label", "pair", "models", "pictures"}
-MODEL_KEYS = {"path", "caption", "method"}
-PICTURE_KEYS = {"path", "caption", "toggle"}
+MODEL_KEYS = {"path", "caption", "method", "optional"}
+PICTURE_KEYS = {"path", "caption", "toggle", "optional"}
 # A row's pictures are hidden until their toggle is on; the static ones also show without WebGL.
 TOGGLES = {"static": "static pictures", "map": "correspondence", "pca": "feature PCA"}
 
@@ -317,7 +317,17 @@ class _Page:
         return key, f"models/{key}.js"
 
 
+def _not_made(item: dict) -> str | None:
+    """The stand-in for an `optional` file a failed target never got (chunked runs list it in failures.csv)."""
+    if not item.get("optional") or Path(item["path"]).is_file():
+        return None
+    caption = html.escape(str(item.get("caption") or Path(item["path"]).stem))
+    return f'<figure class="missing"><figcaption>{caption}: not made (see results/eval/failures.csv)</figcaption></figure>'
+
+
 def _figure(page: _Page, im: dict, css_class: str = "") -> str:
+    if missing := _not_made(im):
+        return missing
     ref = html.escape(page.image(im["path"]), quote=True)
     caption = html.escape(str(im.get("caption") or ""))
     alt = html.escape(str(im.get("caption") or Path(im["path"]).stem), quote=True)
@@ -343,6 +353,9 @@ def _number(value):
 def _row_html(page: _Page, row: dict, metrics: list[dict]) -> list[str]:
     out = ['<div class="row">', f"<h3>{html.escape(str(row['label']))}</h3>", '<div class="viewers">']
     for m in row.get("models") or []:
+        if missing := _not_made(m):
+            out.append(missing)
+            continue
         key, payload = page.model(m["path"])
         caption = html.escape(str(m.get("caption") or Path(m["path"]).stem))
         method = METHODS.get(str(m.get("method")))
@@ -383,7 +396,8 @@ def build_gallery(out_dir, sections: list[dict], title: str = "TriTex results", 
          "rows": [{"label": str, "pair": [category, source, target] (optional),
                    "models": [{"path": GLB, "caption": str, "method": str}, ...],
                    "pictures": [{"path": PNG, "caption": str, "toggle": "static" | "map" | "pca"}, ...]}, ...]
-                 (optional; each model in an interactive viewer, the pictures behind their toggle),
+                 (optional; each model in an interactive viewer, the pictures behind their toggle; a model
+                 or picture with "optional": true that does not exist is shown as not made),
          "images": [{"path": str | Path, "caption": str (optional)}, ...] (optional),
          "table": [dict, ...] | None (optional; rows, columns in first-seen key order)}.
     A row with a `pair` shows that pair's rows of `metrics` (dicts as read from metrics.csv).

@@ -13,6 +13,7 @@ from tritex.config.loading import NAME, asset_table, load_yaml, resolve, validat
 from tritex.scene.assignment import scene_assignments, unmatched_scene_globs
 from tritex.config.settings import uses_views, weight_keys
 from tritex.model.heads import HEADS
+from tritex.runtime.batch import chunk_count, chunk_of
 from tritex.transfer.methods import METHODS
 
 try:
@@ -118,6 +119,24 @@ BAKE_ARGS = (
 ).format(**CFG["bake"])
 TARGETS = sorted({t for _, _, t in TRANSFERS})
 
+# Whole datasets (tritex.runtime.batch, chunks.smk): above `batch.min_targets` targets, the targets
+# that are not also sources run their per-target stages as one job per chunk; sources keep their
+# per-target jobs (training reads them). CHUNK_TARGETS[k] are chunk k's targets.
+_CHUNKABLE = sorted(a for a, spec in ASSETS.items() if "target" in spec.roles and "source" not in spec.roles)
+CHUNKED = set(_CHUNKABLE) if len(_CHUNKABLE) > CFG["batch"]["min_targets"] else set()
+CHUNK_COUNT = chunk_count(len(CHUNKED), CFG["batch"]["targets"]) if CHUNKED else 0
+CHUNK_TARGETS = {}
+for _t in sorted(CHUNKED):
+    CHUNK_TARGETS.setdefault(chunk_of(_t, CHUNK_COUNT), []).append(_t)
+CHUNK_TRANSFERS = {}
+for _c, _s, _t in TRANSFERS:
+    if _t in CHUNKED:
+        CHUNK_TRANSFERS.setdefault(chunk_of(_t, CHUNK_COUNT), []).append((_c, _s, _t))
+# The gallery shows the first `report.targets` targets of each category, and only they get pictures.
+SHOWN = {c: set(sorted(spec.get("targets") or {})[: CFG["report"]["targets"]]) for c, spec in CATEGORIES.items()}
+SHOWN_TARGETS = set().union(*SHOWN.values()) if SHOWN else set()
+SHOWN_TRANSFERS = [(c, s, t) for c, s, t in TRANSFERS if t in SHOWN[c]]
+
 
 def _names_regex(names):
     return "|".join(sorted(map(re.escape, names))) or "$^"
@@ -141,14 +160,6 @@ wildcard_constraints:
 
 def asset_file(wildcards):
     return ASSETS[wildcards.asset].path
-
-
-def asset_rotation(wildcards):
-    return " ".join(str(r) for r in ASSETS[wildcards.asset].rotate_deg)
-
-
-def asset_is_source(wildcards):
-    return "--require-appearance" if "source" in ASSETS[wildcards.asset].roles else ""
 
 
 def check_model(wildcards):
@@ -181,71 +192,16 @@ def _scene_plan(wildcards):
         return json.load(fh)
 
 
-def scene_part_inputs(wildcards):
-    """A scene part's transfer inputs: its prepared mesh, and what `transfer.method` needs of its source
-    (the correspondence of a part is computed inside its transfer job)."""
+def scene_part_model(wildcards):
+    """(category, source) whose model textures a scene part, from the scene's plan."""
     for part in _scene_plan(wildcards)["parts"]:
         if part["part"] == wildcards.part:
-            c, s = part["category"], part["source"]
-            break
-    else:
-        raise WorkflowError(f"scene {wildcards.scene}: no part {wildcards.part!r} in its plan")
-    base = f"results/scenes/{wildcards.scene}/parts/{wildcards.part}"
-    out = {"mesh": f"{base}/normalized.glb", "frame": f"{base}/normalized.json", "features": f"{base}/features.h5"}
-    if METHODS[METHOD].needs_model:
-        out["model"] = f"results/models/{c}/{s}.pt"
-    if METHODS[METHOD].uses_source(ALIGN):
-        out["source_mesh"] = f"results/normalized/{s}.glb"
-        out["source_features"] = f"results/features/{s}.h5"
-    return out
+            return part["category"], part["source"]
+    raise WorkflowError(f"scene {wildcards.scene}: no part {wildcards.part!r} in its plan")
 
 
 def scene_parts(wildcards):
     return [f"results/scenes/{wildcards.scene}/parts/{p['part']}/textured.glb" for p in _scene_plan(wildcards)["parts"]]
-
-
-def transfer_inputs(wildcards):
-    """What one transfer reads: the prepared target, and the model, the source's files or the map its method needs."""
-    method = wildcards.get("method", METHOD)
-    check_model(wildcards)
-    c, s, t = wildcards.category, wildcards.source, wildcards.target
-    out = {"mesh": f"results/normalized/{t}.glb", "frame": f"results/normalized/{t}.json", "features": f"results/features/{t}.h5"}
-    if METHODS[method].needs_model:
-        out["model"] = f"results/models/{c}/{s}.pt"
-    if METHODS[method].uses_source(ALIGN):
-        out["source_mesh"] = f"results/normalized/{s}.glb"
-        out["source_features"] = f"results/features/{s}.h5"
-    if METHODS[method].uses_map(ALIGN):
-        out["map"] = f"results/maps/{c}/{s}/{t}.h5"
-    return out
-
-
-def transfer_args(wildcards):
-    """The settings of one transfer (compared by the params trigger): its method, and the alignment and
-    palette where the method uses them (`tritex.transfer.methods`; only a head that regresses colours snaps)."""
-    method = METHODS[wildcards.get("method", METHOD)]
-    args = [f"--method {method.name}", f"--align {ALIGN if method.aligns else 'none'}"]
-    if method.palette_applies(HEADS[CFG["model"]["head"]]):
-        args.append(f"--palette {CFG['transfer']['palette']}")
-    return " ".join(args)
-
-
-def transfer_files(wildcards, input):
-    """The source's files and the map one transfer reads: paths only (input-derived params are not compared)."""
-    keys = input.keys()
-    args = []
-    if "model" in keys and "source_mesh" in keys:
-        args.append(f"--source-mesh {shlex.quote(input.source_mesh)}")
-    if "source_features" in keys:
-        args.append(f"--source-features {shlex.quote(input.source_features)}")
-    if "map" in keys:
-        args.append(f"--map {shlex.quote(input.map)}")
-    return " ".join(args)
-
-
-def transfer_source(wildcards, input):
-    """First argument of `tritex transfer`: the model for the network, else the source's normalized GLB."""
-    return input.model if "model" in input.keys() else input.source_mesh
 
 
 def ground_truth_file(category, source, target):
@@ -264,18 +220,6 @@ def result_file(method, category, source, target):
     return f"results/compare/{method}/{category}/{source}/{target}.glb"
 
 
-def evaluation_inputs(wildcards):
-    out = {
-        "source": f"results/normalized/{wildcards.source}.glb",
-        "result": result_file(wildcards.get("method", METHOD), wildcards.category, wildcards.source, wildcards.target),
-        "frame": f"results/normalized/{wildcards.target}.json",
-    }
-    gt = ground_truth_file(wildcards.category, wildcards.source, wildcards.target)
-    if gt:
-        out["gt"] = gt
-    return out
-
-
 def _eval_weight_args():
     e = CFG["evaluation"]
     args = []
@@ -289,17 +233,24 @@ def _eval_weight_args():
 EVAL_WEIGHT_ARGS = _eval_weight_args()
 
 
+# The per-target files of rule `all` that per-target jobs make; chunked targets' files are made by
+# their chunk jobs, whose manifests stand for them (chunk_outputs, chunks.smk).
+PER_TARGET_ASSETS = sorted(set(ASSETS) - CHUNKED)
+PER_TARGET_TRANSFERS = [p for p in TRANSFERS if p[2] not in CHUNKED]
+
+
 def prepared_meshes():
-    out = expand("results/normalized/{asset}.glb", asset=ASSETS)
-    out += expand("results/simplified/{asset}.glb", asset=ASSETS)
+    out = expand("results/normalized/{asset}.glb", asset=PER_TARGET_ASSETS)
+    out += expand("results/simplified/{asset}.glb", asset=PER_TARGET_ASSETS)
     if NEEDS_MODEL:  # the variants only feed training
         out += expand("results/augmented/{source}/{k}.glb", source=SOURCES, k=range(AUGMENT_COUNT))
     return out
 
 
 def feature_outputs():
-    out = expand("results/features/{asset}.h5", asset=ASSETS)
-    out += expand("results/report/features/{asset}.png", asset=ASSETS)
+    out = expand("results/features/{asset}.h5", asset=PER_TARGET_ASSETS)
+    pictured = (set(SOURCES) | SHOWN_TARGETS) - CHUNKED  # the gallery's: sources and the targets it shows
+    out += expand("results/report/features/{asset}.png", asset=sorted(pictured))
     return out
 
 
@@ -313,25 +264,26 @@ def model_outputs():
 
 
 def transfer_outputs():
-    return [result_file(m, c, s, t) for m in METHODS_RUN for c, s, t in TRANSFERS]
+    return [result_file(m, c, s, t) for m in METHODS_RUN for c, s, t in PER_TARGET_TRANSFERS]
 
 
 def map_outputs():
     if not NEEDS_MAP:
         return []
-    return [f"results/maps/{c}/{s}/{t}.h5" for c, s, t in TRANSFERS] + [
-        f"results/report/maps/{c}/{s}/{t}.png" for c, s, t in TRANSFERS
+    return [f"results/maps/{c}/{s}/{t}.h5" for c, s, t in PER_TARGET_TRANSFERS] + [
+        f"results/report/maps/{c}/{s}/{t}.png" for c, s, t in SHOWN_TRANSFERS if t not in CHUNKED
     ]
 
 
 def evaluation_pair_files():
-    main = [f"results/eval/pairs/{c}/{s}/{t}.json" for c, s, t in TRANSFERS]
-    return main + [f"results/eval/compare/{m}/{c}/{s}/{t}.json" for m in COMPARE for c, s, t in TRANSFERS]
+    main = [f"results/eval/pairs/{c}/{s}/{t}.json" for c, s, t in PER_TARGET_TRANSFERS]
+    return main + [f"results/eval/compare/{m}/{c}/{s}/{t}.json" for m in COMPARE for c, s, t in PER_TARGET_TRANSFERS]
 
 
 def gallery_sections():
-    """The gallery: each scene before and after, and per category one row per target with the source
-    and every method's result in 3D viewers, its scores, and the static pictures behind toggles."""
+    """The gallery: each scene before and after, and per category one row per shown target with the source
+    and every method's result in 3D viewers, its scores, and the static pictures behind toggles. A chunked
+    target's files are `optional`: a target that failed is shown as not made (failures.csv names it)."""
     method, methods = METHOD, METHODS_RUN
     sections = []
     if SCENE_RULES:
@@ -355,10 +307,11 @@ def gallery_sections():
                 {"path": f"results/report/sheets/{s}.png", "caption": f"source {s}", "toggle": "static"},
                 {"path": f"results/report/features/{s}.png", "caption": f"{s}: feature PCA", "toggle": "pca"},
             ]
-            targets = sorted(spec.get("targets") or {})
+            targets = sorted(SHOWN[cat])
             if not targets:
                 rows.append({"label": f"source {s}", "models": source, "pictures": source_pictures})
             for t in targets:
+                optional = {"optional": True} if t in CHUNKED else {}
                 results = [
                     {"path": f"results/transfer/{cat}/{s}/{t}.glb" if m == method else f"results/compare/{m}/{cat}/{s}/{t}.glb", "caption": f"{t} ({m})", "method": m}
                     for m in methods
@@ -372,19 +325,23 @@ def gallery_sections():
                 ]
                 if NEEDS_MAP:
                     pictures.append({"path": f"results/report/maps/{cat}/{s}/{t}.png", "caption": f"{s} -> {t}: correspondence", "toggle": "map"})
+                results = [r | optional for r in results]
+                pictures = source_pictures + [p | optional for p in pictures[len(source_pictures):]]
                 rows.append({"label": f"{s} -> {t}", "pair": [cat, s, t], "models": source + results, "pictures": pictures})
         sections.append({"title": f"Category {cat}", "rows": rows, "images": images})
     return sections
 
 
 GALLERY = gallery_sections()
-GALLERY_LAYOUT = shlex.quote(json.dumps(GALLERY, sort_keys=True, separators=(",", ":")))  # one shell argument: at most 128 KB
+# Reaches `tritex gallery` on stdin (printf is a shell builtin): no limit on an argument's length applies.
+GALLERY_LAYOUT = shlex.quote(json.dumps(GALLERY, sort_keys=True, separators=(",", ":")))
 
 
 def gallery_inputs(wildcards):
+    """Every file the gallery shows; a chunked target's through its chunks' manifests."""
     items = [im for section in GALLERY for im in section.get("images", [])]
     items += [x for section in GALLERY for row in section.get("rows", []) for x in row.get("models", []) + row.get("pictures", [])]
-    return sorted({x["path"] for x in items})
+    return sorted({x["path"] for x in items if not x.get("optional")}) + chunk_outputs()
 
 
 def scene_outputs():
@@ -392,9 +349,9 @@ def scene_outputs():
 
 
 def eval_outputs():
-    return ["results/eval/metrics.csv"] if TRANSFERS else []
+    return (["results/eval/metrics.csv"] if TRANSFERS else []) + (["results/eval/failures.csv"] if CHUNKED else [])
 
 
 def all_outputs():
     return (prepared_meshes() + feature_outputs() + model_outputs() + transfer_outputs() + map_outputs() + scene_outputs()
-            + eval_outputs() + ["results/report/index.html"])
+            + chunk_outputs() + eval_outputs() + ["results/report/index.html"])

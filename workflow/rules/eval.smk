@@ -3,14 +3,11 @@
 
 rule evaluate_pair:
     input:
-        unpack(evaluation_inputs),
+        lambda wildcards: evaluate_wildcards_item(wildcards)["inputs"],
     output:
         "results/eval/pairs/{category}/{source}/{target}.json",
     params:
-        gt=lambda wildcards, input: f"--gt {shlex.quote(input.gt)}" if "gt" in input.keys() else "",
-        weights=EVAL_WEIGHT_ARGS,
-        size=CFG["evaluation"]["size"],
-        method=lambda wildcards: wildcards.get("method", METHOD),
+        command=lambda wildcards: command(evaluate_wildcards_item(wildcards), "evaluate-pair"),
         version=CODE_VERSION["evaluate-pair"],
     log:
         "results/logs/evaluate_pair/{category}/{source}/{target}.log",
@@ -23,9 +20,7 @@ rule evaluate_pair:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex evaluate-pair {input.source:q} {input.result:q} {output:q} --frame {input.frame:q} {params.gt} "
-        "--label {wildcards.category:q} {wildcards.source:q} {wildcards.target:q} {params.method} "
-        "--size {params.size} {params.weights} > {log:q} 2>&1"
+        "tritex evaluate-pair {params.command} > {log:q} 2>&1"
 
 
 use rule evaluate_pair as evaluate_pair_compare with:
@@ -39,7 +34,8 @@ use rule evaluate_pair as evaluate_pair_compare with:
 
 rule evaluate:
     input:
-        evaluation_pair_files(),
+        pairs=evaluation_pair_files(),
+        chunks=[m for m in chunk_outputs() if "/evaluate-" in m],
     output:
         metrics="results/eval/metrics.csv",
         summary="results/eval/summary.csv",
@@ -57,5 +53,5 @@ rule evaluate:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex evaluate {input:q} --metrics {output.metrics:q} --summary {output.summary:q} "
+        "tritex evaluate {input.pairs:q} --chunks {input.chunks:q} --metrics {output.metrics:q} --summary {output.summary:q} "
         "--markdown {output.markdown:q} > {log:q} 2>&1"

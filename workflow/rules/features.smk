@@ -7,7 +7,7 @@ rule features:
     output:
         "results/features/{asset}.h5",
     params:
-        args=FEATURE_ARGS,
+        command=lambda wildcards: command(features_wildcards_item(wildcards), "features"),
         version=CODE_VERSION["features"],
     log:
         "results/logs/features/{asset}.log",
@@ -21,7 +21,7 @@ rule features:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex features {input:q} {output:q} {params.args} --threads {threads} > {log:q} 2>&1"
+        "tritex features {params.command} --threads {threads} > {log:q} 2>&1"
 
 
 use rule features as features_augmented with:
@@ -46,6 +46,7 @@ rule feature_picture:
             labels={"asset": "{asset}"},
         ),
     params:
+        command=lambda wildcards: command(feature_picture_item(wildcards.asset), "feature-picture"),
         version=CODE_VERSION["feature-picture"],
     log:
         "results/logs/feature_picture/{asset}.log",
@@ -58,7 +59,7 @@ rule feature_picture:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex feature-picture {input:q} {output:q} > {log:q} 2>&1"
+        "tritex feature-picture {params.command} > {log:q} 2>&1"
 
 
 rule triplane:

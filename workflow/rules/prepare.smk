@@ -20,14 +20,12 @@ rule fetch_objaverse:
 
 rule normalize:
     input:
-        asset_file,
+        lambda wildcards: ASSETS[wildcards.asset].path,
     output:
         mesh="results/normalized/{asset}.glb",
         transform="results/normalized/{asset}.json",
     params:
-        rotation=asset_rotation,
-        source_flag=asset_is_source,
-        limits=LIMIT_ARGS,
+        command=lambda wildcards: command(normalize_wildcards_item(wildcards), "normalize"),
         guards=unchecked(LIMIT_GUARDS),
         version=CODE_VERSION["normalize"],
     log:
@@ -41,8 +39,7 @@ rule normalize:
         mem_mb=2000,
         runtime=10,
     shell:
-        "tritex normalize {input:q} {output.mesh:q} --transform {output.transform:q} "
-        "--rotate {params.rotation} {params.source_flag} {params.limits} {params.guards} > {log:q} 2>&1"
+        "tritex normalize {params.command} {params.guards} > {log:q} 2>&1"
 
 
 rule simplify:
@@ -51,7 +48,7 @@ rule simplify:
     output:
         "results/simplified/{asset}.glb",
     params:
-        faces=CFG["simplify"]["faces"],
+        command=lambda wildcards: command(simplify_wildcards_item(wildcards), "simplify"),
         version=CODE_VERSION["simplify"],
     log:
         "results/logs/simplify/{asset}.log",
@@ -64,7 +61,7 @@ rule simplify:
         mem_mb=2000,
         runtime=10,
     shell:
-        "tritex simplify {input:q} {output:q} --faces {params.faces} > {log:q} 2>&1"
+        "tritex simplify {params.command} > {log:q} 2>&1"
 
 
 rule augment:

@@ -54,10 +54,6 @@ use rule normalize as scene_normalize with:
     output:
         mesh="results/scenes/{scene}/parts/{part}/normalized.glb",
         transform="results/scenes/{scene}/parts/{part}/normalized.json",
-    params:
-        rotation="0 0 0",
-        source_flag="",
-        version=CODE_VERSION["normalize"],
     log:
         "results/logs/scene_normalize/{scene}/{part}.log",
     benchmark:
@@ -88,7 +84,7 @@ use rule features as scene_features with:
 
 use rule transfer as scene_transfer with:
     input:
-        unpack(scene_part_inputs),
+        lambda wildcards: transfer_wildcards_item(wildcards)["inputs"],
     output:
         "results/scenes/{scene}/parts/{part}/textured.glb",
     log:

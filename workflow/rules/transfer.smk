@@ -8,6 +8,7 @@ rule correspond:
     output:
         "results/maps/{category}/{source}/{target}.h5",
     params:
+        command=lambda wildcards: command(correspond_item(wildcards.category, wildcards.source, wildcards.target), "correspond"),
         version=CODE_VERSION["correspond"],
     log:
         "results/logs/correspond/{category}/{source}/{target}.log",
@@ -20,7 +21,7 @@ rule correspond:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex correspond {input.source:q} {input.target:q} {output:q} --threads {threads} > {log:q} 2>&1"
+        "tritex correspond {params.command} --threads {threads} > {log:q} 2>&1"
 
 
 rule map_picture:
@@ -39,6 +40,7 @@ rule map_picture:
             labels={"source": "{source}", "target": "{target}"},
         ),
     params:
+        command=lambda wildcards: command(map_picture_item(wildcards.category, wildcards.source, wildcards.target), "map-picture"),
         version=CODE_VERSION["map-picture"],
     log:
         "results/logs/map_picture/{category}/{source}/{target}.log",
@@ -51,13 +53,12 @@ rule map_picture:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex map-picture {input.source:q} {input.target:q} {input.source_features:q} {input.target_features:q} "
-        "{input.map:q} {output:q} > {log:q} 2>&1"
+        "tritex map-picture {params.command} > {log:q} 2>&1"
 
 
 rule transfer:
     input:
-        unpack(transfer_inputs),
+        lambda wildcards: transfer_wildcards_item(wildcards)["inputs"],
     output:
         report(
             "results/transfer/{category}/{source}/{target}.glb",
@@ -66,10 +67,7 @@ rule transfer:
             labels={"category": "{category}", "source": "{source}", "target": "{target}"},
         ),
     params:
-        source=transfer_source,
-        args=transfer_args,
-        files=transfer_files,
-        bake=BAKE_ARGS,
+        command=lambda wildcards: command(transfer_wildcards_item(wildcards), "transfer"),
         version=CODE_VERSION["transfer"],
     log:
         "results/logs/transfer/{category}/{source}/{target}.log",
@@ -82,8 +80,7 @@ rule transfer:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex transfer {params.source:q} {input.mesh:q} {output:q} --features {input.features:q} "
-        "--frame {input.frame:q} {params.args} {params.files} {params.bake} --threads {threads} > {log:q} 2>&1"
+        "tritex transfer {params.command} --threads {threads} > {log:q} 2>&1"
 
 
 use rule transfer as transfer_compare with:
@@ -177,4 +174,4 @@ rule gallery:
     conda:
         "../../envs/tritex.yaml"
     shell:
-        "tritex gallery results/report --layout {params.layout} {params.scores} --standalone {output.page:q} > {log:q} 2>&1"
+        "printf '%s' {params.layout} | tritex gallery results/report --layout - {params.scores} --standalone {output.page:q} > {log:q} 2>&1"

@@ -170,6 +170,18 @@ properties:
       max_texture_pixels: {type: integer, minimum: 1, description: "decoded base colour pixels of one asset, all its textures together; checked from image headers, refused whatever on_exceed says"}
       max_images: {type: integer, minimum: 1, description: "images one glTF file may declare"}
       max_instanced_faces: {type: integer, minimum: 4, description: "faces once every instance is expanded, refused from the header even with on_exceed simplify (with refuse, max_faces applies first)"}
+  batch:
+    type: object
+    description: "whole datasets: above min_targets targets, the per-target stages run as one job per chunk of about `targets` targets"
+    additionalProperties: false
+    properties:
+      targets: {type: integer, minimum: 1, description: "targets per chunk, about (a chunk is a hash of the name; chunks double as the dataset does)"}
+      min_targets: {type: integer, minimum: 0, description: "chunking starts above this many targets (0: always)"}
+  report:
+    type: object
+    additionalProperties: false
+    properties:
+      targets: {type: integer, minimum: 0, description: "targets of each category shown in the gallery, with their pictures (the first by name)"}
   evaluation:
     type: object
     additionalProperties: false
