@@ -19,7 +19,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "tritex"
 # jsonschema only, never numpy, torch or trimesh at import time.
 LIGHT = ("tritex.config.loading", "tritex.config.settings", "tritex.runtime.errors", "tritex.runtime.atomic", "tritex.config.objaverse",
          "tritex.geometry.gltf_header", "tritex.runtime.snakemake_runner", "tritex.transfer.methods", "tritex.model.heads", "tritex.scene.assignment",
-         "tritex.runtime.codeversion", "tritex.runtime.batch")
+         "tritex.runtime.codeversion", "tritex.runtime.batch", "tritex.runtime.scheduler_timers")
 HEAVY = ("numpy", "torch", "trimesh", "scipy", "PIL")
 
 

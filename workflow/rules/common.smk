@@ -15,6 +15,12 @@ from tritex.config.settings import uses_views, weight_keys
 from tritex.model.heads import HEADS
 from tritex.runtime.batch import chunk_count, chunk_of
 from tritex.transfer.methods import METHODS
+from tritex.runtime.scheduler_timers import one_pending_timer
+from snakemake.scheduling.job_scheduler import JobScheduler
+
+# Snakemake's scheduler otherwise adds a wake-up timer per finished job, and a long run's submitting
+# process then schedules many times a second, beside the jobs (tritex/runtime/scheduler_timers.py).
+one_pending_timer(JobScheduler)
 
 try:
     for _path in workflow.configfiles:

@@ -20,7 +20,7 @@ rule fetch_objaverse:
 
 rule normalize:
     input:
-        lambda wildcards: ASSETS[wildcards.asset].path,
+        asset_file,
     output:
         mesh="results/normalized/{asset}.glb",
         transform="results/normalized/{asset}.json",
