@@ -1,1 +1,1 @@
-"""What every stage runs on: atomic writes, errors, devices, threads, progress, chunks of targets, Snakemake runs, code versions."""
+"""What every stage runs on: atomic writes, errors, devices, threads, progress, chunks, Snakemake runs, code versions."""
