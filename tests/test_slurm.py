@@ -278,8 +278,8 @@ def test_a_chunked_run_is_one_slurm_job_per_chunk_and_stage(cluster, tmp_path_fa
     config["batch"] = {"min_targets": 0, "targets": 2}
     (work / "config.yaml").write_text(yaml.safe_dump(config))
     target = "results/eval/metrics.csv"
-    proc = subprocess.run(snakemake_slurm(work, slurm_profile(work.parent), target), env=cluster, capture_output=True,
-                          text=True, timeout=1500)
+    profile = slurm_profile(tmp_path_factory.mktemp("slurm-chunks-profile"))  # the other runs' profile folder is taken
+    proc = subprocess.run(snakemake_slurm(work, profile, target), env=cluster, capture_output=True, text=True, timeout=1500)
     jobs = sacct(cluster, run_id_of(proc))
     assert all(j["State"] == "COMPLETED" for j in jobs), jobs
     rules = Counter(j["rule"] for j in jobs)
