@@ -137,16 +137,14 @@ def sheet_item(glb, out, name, target):
 
 
 def transfer_sheet_item(method, category, source, target):
-    out = (f"results/report/sheets/{category}/{source}/{target}.png" if method == METHOD
-           else f"results/report/sheets/compare/{method}/{category}/{source}/{target}.png")
-    return sheet_item(result_file(method, category, source, target), out, f"{category}/{source}/{target}", target)
+    return sheet_item(result_file(method, category, source, target), sheet_file(method, category, source, target),
+                      f"{category}/{source}/{target}", target)
 
 
 def evaluate_pair_item(method, category, source, target):
     """The paper's protocol on one result, against its ground truth where there is one."""
     source_mesh, result, frame = f"results/normalized/{source}.glb", result_file(method, category, source, target), f"results/normalized/{target}.json"
-    out = (f"results/eval/pairs/{category}/{source}/{target}.json" if method == METHOD
-           else f"results/eval/compare/{method}/{category}/{source}/{target}.json")
+    out = evaluation_file(method, category, source, target)
     gt = ground_truth_file(category, source, target)
     argv = ["evaluate-pair", source_mesh, result, out, "--frame", frame] + (["--gt", gt] if gt else [])
     argv += ["--label", category, source, target, method, "--size", CFG["evaluation"]["size"], *shlex.split(EVAL_WEIGHT_ARGS)]

@@ -226,6 +226,18 @@ def result_file(method, category, source, target):
     return f"results/compare/{method}/{category}/{source}/{target}.glb"
 
 
+def evaluation_file(method, category, source, target):
+    if method == METHOD:
+        return f"results/eval/pairs/{category}/{source}/{target}.json"
+    return f"results/eval/compare/{method}/{category}/{source}/{target}.json"
+
+
+def sheet_file(method, category, source, target):
+    if method == METHOD:
+        return f"results/report/sheets/{category}/{source}/{target}.png"
+    return f"results/report/sheets/compare/{method}/{category}/{source}/{target}.png"
+
+
 def _eval_weight_args():
     e = CFG["evaluation"]
     args = []
@@ -282,8 +294,7 @@ def map_outputs():
 
 
 def evaluation_pair_files():
-    main = [f"results/eval/pairs/{c}/{s}/{t}.json" for c, s, t in PER_TARGET_TRANSFERS]
-    return main + [f"results/eval/compare/{m}/{c}/{s}/{t}.json" for m in COMPARE for c, s, t in PER_TARGET_TRANSFERS]
+    return [evaluation_file(m, c, s, t) for m in METHODS_RUN for c, s, t in PER_TARGET_TRANSFERS]
 
 
 def gallery_sections():
@@ -323,10 +334,10 @@ def gallery_sections():
                     for m in methods
                 ]
                 pictures = source_pictures + [
-                    {"path": f"results/report/sheets/{cat}/{s}/{t}.png", "caption": f"{s} -> {t} ({method})", "toggle": "static"},
+                    {"path": sheet_file(method, cat, s, t), "caption": f"{s} -> {t} ({method})", "toggle": "static"},
                     {"path": f"results/report/features/{t}.png", "caption": f"{t}: feature PCA", "toggle": "pca"},
                 ] + [
-                    {"path": f"results/report/sheets/compare/{m}/{cat}/{s}/{t}.png", "caption": f"{s} -> {t} ({m})", "toggle": "static"}
+                    {"path": sheet_file(m, cat, s, t), "caption": f"{s} -> {t} ({m})", "toggle": "static"}
                     for m in COMPARE
                 ]
                 if NEEDS_MAP:
