@@ -539,16 +539,14 @@ def _evaluate(p):
     p.add_argument("--markdown", help="output summary table in markdown")
 
     def run(a):
-        import json
-
-        from tritex.eval.evaluate import METRIC_COLUMNS, markdown_table, write_table
+        from tritex.eval.evaluate import METRIC_COLUMNS, markdown_table, read_pair_scores, write_table
         from tritex.runtime.atomic import write_bytes_atomic
         from tritex.runtime.batch import produced
 
         paths = list(a.pairs) + produced(a.chunks)
         if not paths:
             raise ValueError("no pair scores to collect: give evaluate-pair JSON files or chunk manifests")
-        rows = [json.loads(open(path).read()) for path in paths]
+        rows = [read_pair_scores(path) for path in paths]
         table = write_table(rows, a.metrics, a.summary)
         keys = [k for k in METRIC_COLUMNS if any(k in r for r in rows)]
         md = markdown_table(table["summary"], ["category", "method", "pairs", *keys])

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from tritex.runtime.atomic import atomic_path
 from tritex.runtime.errors import ConfigError, MeshError, display_path
+from tritex.runtime.json_file import read_json
 from tritex.runtime.progress import Follower
 from tritex.geometry.provenance import check_transfer
 from tritex.config.settings import DEFAULT_PRESET
@@ -74,11 +75,10 @@ def file_digest(path: Path) -> str:
 def handed_out(out_dir: Path) -> dict[str, str]:
     """{file name: sha256} of the results earlier runs copied into `out_dir`; {} when none or unreadable."""
     try:
-        record = json.loads((out_dir / HANDED_OUT).read_text())
-    except (OSError, ValueError):
+        record = read_json(out_dir / HANDED_OUT, dict, "record of the results handed out")
+    except MeshError:
         return {}
-    ok = isinstance(record, dict) and all(isinstance(k, str) and isinstance(v, str) for k, v in record.items())
-    return record if ok else {}
+    return record if all(isinstance(v, str) for v in record.values()) else {}
 
 
 def record_handed_out(out_dir: Path, finals: list[Path]) -> None:
@@ -123,10 +123,12 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
     there is replaced that is not an earlier result of this folder's (`check_no_foreign_files`).
     Paths are made absolute but links are kept, so a link's name (and extension) is what counts.
     """
-    from tritex.config.loading import asset_table, deep_merge, resolve, validate
+    from tritex.config.loading import asset_table, check_no_braces, deep_merge, resolve, validate
 
     source = Path(os.path.abspath(source))
     targets = [Path(os.path.abspath(t)) for t in targets]
+    for option, p in [("--source", source)] + [("--target", t) for t in targets]:
+        check_no_braces(p, option)
     for p in [source, *targets]:
         if not p.is_file():
             raise MeshError(p, "file not found")

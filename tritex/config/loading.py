@@ -10,7 +10,7 @@ import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tritex.runtime.errors import ConfigError, schema_message, short_repr
+from tritex.runtime.errors import ConfigError, display_path, schema_message, short_repr
 from tritex.runtime.expansion import expanded_values
 from tritex.config.objaverse import is_objaverse, objaverse_uid, resolve_asset_path
 from tritex.config.settings import DEFAULT_PRESET, DEFAULT_SEED, SECTIONS, as_dict
@@ -28,6 +28,24 @@ PRESETS: dict[str, dict] = {name: as_dict(settings) for name, settings in SETTIN
 # scenes, scene parts). No '/' and never '.' or '..', so no name can lead outside results/.
 NAME = r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}"
 NAME_RULE = "letters, digits, '_', '.' and '-', starting with a letter, digit or '_', at most 128 characters"
+
+
+# The schema's `$defs/path` pattern, for every file the config names. Snakemake formats the paths an input
+# function returns, so `meshes/{asset}.glb` would be tracked as meshes/t1.glb while the command reads the
+# literal file, and `fish{1}.glb` fails the whole run (docs/robustness.md): such paths are refused.
+PATH_PATTERN = "^[^{}]*$"
+
+
+def braces_problem(path) -> str:
+    """Why a path with '{' or '}' is refused, naming it."""
+    return (f"path {short_repr(display_path(path), 200)} holds '{{' or '}}', which Snakemake reads as a wildcard "
+            "(it would track another file, or fail); rename the file, or name a link to it, without braces")
+
+
+def check_no_braces(path, where: str) -> None:
+    """Refuse a path with '{' or '}' before any workflow sees it: one ConfigError naming `where` and the path."""
+    if "{" in str(path) or "}" in str(path):
+        raise ConfigError(f"{where}: {braces_problem(path)}")
 
 
 def _format_path(parts) -> str:
@@ -53,6 +71,8 @@ def validate(config: dict, config_name: str = "config.yaml", schema_path: Path =
         raise ConfigError(
             f"{config_name}: unknown key {', '.join(repr(e) for e in extra)}{where} (known keys: {', '.join(known)})"
         )
+    if err.validator == "pattern" and err.validator_value == PATH_PATTERN:
+        raise ConfigError(f"{config_name}: key '{key}': {braces_problem(err.instance)}")
     if "propertyNames" in err.schema_path:
         raise ConfigError(f"{config_name}: key '{key}': name {short_repr(err.instance)} is not allowed (names are {NAME_RULE})")
     raise ConfigError(f"{config_name}: key '{key}': {schema_message(err)}")

@@ -88,11 +88,11 @@ def evaluate_field(gt_mesh: Mesh, color_fn, size: int = 256, source_views: ViewS
 # the evaluation stage: one JSON per (category, source, target) pair, then a table
 
 
-def in_frame(mesh: Mesh, frame_json) -> Mesh:
+def in_frame(mesh: Mesh, frame: np.ndarray | None) -> Mesh:
     """A result or ground truth (written in the target's original frame) moved to its normalized frame."""
-    from tritex.geometry.stages import read_transform, transformed
+    from tritex.geometry.stages import transformed
 
-    return transformed(mesh, read_transform(frame_json)) if frame_json else mesh
+    return mesh if frame is None else transformed(mesh, frame)
 
 
 def evaluate_pair(
@@ -111,9 +111,11 @@ def evaluate_pair(
     target's original frame and are brought back with the target's normalization JSON.
     """
     from tritex.geometry.mesh_io import load_mesh
+    from tritex.geometry.stages import read_transform
 
+    frame = read_transform(frame_json) if frame_json else None  # a bad frame file fails before any rendering
     source = view_set(load_mesh(source_glb), size)
-    result = view_set(in_frame(load_mesh(result_glb), frame_json), size)
+    result = view_set(in_frame(load_mesh(result_glb), frame), size)
     p, pm = pooled(result.images, result.masks)
     s, sm = pooled(source.images, source.masks)
     row = {"hist_to_source": lab_histogram_distance(p, pm, s, sm)}
@@ -128,7 +130,7 @@ def evaluate_pair(
         clip = load_clip(clip_weights, device=device)
         row["clip"] = clip_similarity_views(list(source.images), list(result.images), clip, list(source.masks), list(result.masks))
     if gt_glb:
-        gt = view_set(in_frame(load_mesh(gt_glb), frame_json), size)
+        gt = view_set(in_frame(load_mesh(gt_glb), frame), size)
         # GT metrics compare the result's colours on the ground truth's pixels: same geometry, same cameras.
         both = gt.masks & result.masks
         row |= score(result.images, gt.images, both)
@@ -136,6 +138,21 @@ def evaluate_pair(
 
 
 METRIC_COLUMNS = ("psnr", "ssim", "delta_e", "sharpness", "hist_to_source", "sifid", "clip")
+
+
+def read_pair_scores(path) -> dict:
+    """One evaluate-pair JSON, checked: the pair's four names are strings and every score is a number."""
+    from tritex.runtime.errors import MeshError
+    from tritex.runtime.json_file import read_json
+
+    row = read_json(path, dict, "pair scores")
+    for key in ("category", "source", "target", "method"):
+        if not isinstance(row.get(key), str):
+            raise MeshError(path, f"pair scores: '{key}' must be a string, found {type(row.get(key)).__name__}")
+    for key in METRIC_COLUMNS:
+        if key in row and (isinstance(row[key], bool) or not isinstance(row[key], (int, float))):
+            raise MeshError(path, f"pair scores: '{key}' must be a number, found {type(row[key]).__name__}")
+    return row
 
 
 def write_table(rows: list[dict], metrics_csv, summary_csv) -> dict:

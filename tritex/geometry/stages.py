@@ -7,7 +7,6 @@ changes the frame writes its matrix beside its output, so results map back to th
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +15,7 @@ import numpy as np
 
 from tritex.runtime.atomic import json_bytes, write_bytes_atomic, write_files_together
 from tritex.runtime.errors import MeshError
+from tritex.runtime.json_file import read_json
 from tritex.geometry.mesh import Mesh
 from tritex.geometry.mesh_io import glb_bytes, load_mesh, save_glb
 from tritex.geometry.provenance import make_record, stamped
@@ -91,25 +91,24 @@ def transform_record(transform: np.ndarray, **extra) -> dict:
 
 def read_transform(path) -> np.ndarray:
     """The 4x4 matrix of an augmentation JSON (`transform`) or a normalization JSON (`to_normalized`)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise MeshError(path, f"cannot read transform ({exc})") from None
-    matrix = np.asarray(data.get("transform", data.get("to_normalized")), np.float64)
-    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
-        raise MeshError(path, "expected a finite 4x4 'transform' matrix")
-    return matrix
+    data = read_json(path, dict, "transform")
+    return _matrix(path, data.get("transform", data.get("to_normalized")), "expected a finite 4x4 'transform' matrix")
 
 
 def read_frame(path) -> np.ndarray:
     """`to_original` of a normalization JSON: normalized frame -> the asset's original frame."""
+    data = read_json(path, dict, "normalization transform")
+    return _matrix(path, data.get("to_original"), "normalization transform: expected a finite 4x4 'to_original' matrix")
+
+
+def _matrix(path, value, problem: str) -> np.ndarray:
+    """`value` as a finite 4x4 matrix, else a MeshError naming `path` (a string, ragged rows, a nested object)."""
     try:
-        data = json.loads(Path(path).read_text())
-        matrix = np.asarray(data["to_original"], np.float64)
-    except (OSError, KeyError, ValueError, TypeError) as exc:
-        raise MeshError(path, f"cannot read normalization transform ({type(exc).__name__})") from None
+        matrix = np.asarray(value, np.float64)
+    except (ValueError, TypeError):
+        raise MeshError(path, problem) from None
     if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
-        raise MeshError(path, "normalization transform is not a finite 4x4 matrix")
+        raise MeshError(path, problem)
     return matrix
 
 

@@ -15,7 +15,6 @@ here so globs, manifests and the assembled file only ever see the glTF node.
 from __future__ import annotations
 
 import hashlib
-import json
 import re
 import unicodedata
 import warnings
@@ -27,7 +26,8 @@ import numpy as np
 from tritex.geometry.gltf_header import read_header
 from tritex.scene.assignment import node_matches
 from tritex.runtime.atomic import write_bytes_atomic, write_json_atomic
-from tritex.runtime.errors import MeshError
+from tritex.runtime.errors import MeshError, short_repr
+from tritex.runtime.json_file import read_json
 from tritex.geometry.mesh_io import load_trimesh_scene, piece_from_trimesh, save_glb
 from tritex.geometry.provenance import make_record, read_record, stamped
 from tritex.geometry.mesh import merge
@@ -227,19 +227,21 @@ def write_manifest(path, manifest: dict) -> None:
 
 
 def load_manifest(path) -> dict:
+    """A scene plan as scene-plan wrote it: every part an object whose names are strings and whose nodes a list of them."""
     path = Path(path)
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise MeshError(path, "manifest not found") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise MeshError(path, f"manifest is not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("parts"), list):
+    manifest = read_json(path, dict, "scene manifest")
+    if not isinstance(manifest.get("parts"), list):
         raise MeshError(path, "manifest has no 'parts' list")
     for part in manifest["parts"]:
+        if not isinstance(part, dict):
+            raise MeshError(path, f"manifest part is not an object: {short_repr(part)}")
         missing = {"part", "geometry", "category", "source", "nodes"} - set(part)
         if missing:
-            raise MeshError(path, f"manifest part lacks {sorted(missing)}: {part}")
+            raise MeshError(path, f"manifest part lacks {sorted(missing)}: {short_repr(part)}")
+        lists = [part["nodes"], part.get("geometries") or []]
+        names = [part[k] for k in ("part", "geometry", "category", "source")]
+        if not all(isinstance(v, list) for v in lists) or not all(isinstance(n, str) for n in names + lists[0] + lists[1]):
+            raise MeshError(path, f"manifest part {short_repr(part)}: its names must be strings and its nodes a list of them")
     return manifest
 
 

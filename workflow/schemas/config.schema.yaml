@@ -13,9 +13,13 @@ $defs:
     description: every name that becomes part of a path (categories, assets, scenes, scene parts); no '/', never '.' or '..'
     type: string
     pattern: "^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$"
+  path:
+    description: "a file the config names: no '{' or '}', which Snakemake would read as a wildcard in a rule's input and then track another file (docs/robustness.md)"
+    type: string
+    pattern: "^[^{}]*$"
   asset_map:
     type: object
-    additionalProperties: {type: string, minLength: 1}
+    additionalProperties: {$ref: "#/$defs/path", minLength: 1}
     propertyNames: {$ref: "#/$defs/name"}
 properties:
   preset:
@@ -55,7 +59,7 @@ properties:
       additionalProperties: false
       required: [file, assign]
       properties:
-        file: {type: string}
+        file: {$ref: "#/$defs/path"}
         assign:
           type: object
           additionalProperties: {type: string, pattern: "^[^/]+/[^/]+$"}
@@ -84,7 +88,7 @@ properties:
             items: {type: string, enum: [geometric, multiview, dino, diff3f]}
       weights:
         type: object
-        additionalProperties: {type: string}
+        additionalProperties: {$ref: "#/$defs/path"}
       dims: {type: integer, minimum: 1}
       views: {type: integer, minimum: 1}
       view_size: {type: integer, minimum: 16}
@@ -120,7 +124,7 @@ properties:
       lr_mlp: {type: number, exclusiveMinimum: 0}
       appearance_loss: {type: string, enum: [none, gradient, ssim, gram, splice]}
       appearance_weight: {type: number, minimum: 0}
-      appearance_weights: {type: string}
+      appearance_weights: {$ref: "#/$defs/path"}
       use_mse: {type: boolean}
       augment: {type: boolean}
       aug_scale: {$ref: "#/$defs/pair"}
@@ -187,10 +191,10 @@ properties:
     additionalProperties: false
     properties:
       size: {type: integer, minimum: 32}
-      inception_weights: {type: string, description: "torchvision inception_v3_google-0cc3c7bd.pth, for SIFID"}
-      clip_weights: {type: string, description: "local CLIP model directory (transformers), for CLIP similarity"}
+      inception_weights: {$ref: "#/$defs/path", description: "torchvision inception_v3_google-0cc3c7bd.pth, for SIFID"}
+      clip_weights: {$ref: "#/$defs/path", description: "local CLIP model directory (transformers), for CLIP similarity"}
       ground_truth:
         type: object
         description: "target asset -> textured ground-truth mesh (original frame), for PSNR/SSIM/dE"
         propertyNames: {$ref: "#/$defs/name"}
-        additionalProperties: {type: string}
+        additionalProperties: {$ref: "#/$defs/path"}

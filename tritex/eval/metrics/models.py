@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +13,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from tritex.runtime.errors import MeshError
+from tritex.runtime.json_file import read_json
 
 
 # ---------------------------------------------------------------------------------------------
@@ -235,18 +235,21 @@ def _preprocessor_settings(path: Path, image_size: int):
     resize, crop, mean, std = image_size, (image_size, image_size), _CLIP_MEAN, _CLIP_STD
     cfg_file = path / "preprocessor_config.json"
     if cfg_file.is_file():
+        cfg = read_json(cfg_file, dict, "CLIP preprocessor config")
         try:
-            cfg = json.loads(cfg_file.read_text())
-        except json.JSONDecodeError as exc:
-            raise MeshError(cfg_file, f"invalid JSON ({exc})") from exc
-        size = cfg.get("size", resize)
-        if isinstance(size, dict):
-            size = size.get("shortest_edge", size.get("height", resize))
-        resize = int(size)
-        c = cfg.get("crop_size", crop)
-        crop = (int(c["height"]), int(c["width"])) if isinstance(c, dict) else (int(c), int(c))
-        mean = tuple(float(v) for v in cfg.get("image_mean", mean))
-        std = tuple(float(v) for v in cfg.get("image_std", std))
+            size = cfg.get("size", resize)
+            if isinstance(size, dict):
+                size = size.get("shortest_edge", size.get("height", resize))
+            resize = int(size)
+            c = cfg.get("crop_size", crop)
+            crop = (int(c["height"]), int(c["width"])) if isinstance(c, dict) else (int(c), int(c))
+            mean = tuple(float(v) for v in cfg.get("image_mean", mean))
+            std = tuple(float(v) for v in cfg.get("image_std", std))
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
+            raise MeshError(cfg_file, f"CLIP preprocessor config: 'size', 'crop_size', 'image_mean' or 'image_std' "
+                                      f"is not what CLIP's preprocessing reads ({type(exc).__name__})") from None
+        if not (0 < resize <= 4096 and all(0 < n <= 4096 for n in crop)) or len(mean) != 3 or len(std) != 3:
+            raise MeshError(cfg_file, "CLIP preprocessor config: sizes must lie in 1..4096 and image_mean and image_std hold 3 values")
     return resize, crop, mean, std
 
 
