@@ -7,6 +7,7 @@ Only that config counts: a config.yaml or Snakemake profile lying around is not 
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -14,8 +15,8 @@ import re
 import shutil
 from pathlib import Path
 
-from tritex.runtime.atomic import atomic_path
-from tritex.runtime.errors import ConfigError, MeshError, display_path
+from tritex.runtime.atomic import atomic_path, check_real_folders
+from tritex.runtime.errors import ConfigError, MeshError, WriteError, display_path
 from tritex.runtime.json_file import read_json
 from tritex.runtime.progress import Follower
 from tritex.geometry.provenance import check_transfer
@@ -81,11 +82,13 @@ def handed_out(out_dir: Path) -> dict[str, str]:
     return record if all(isinstance(v, str) for v in record.values()) else {}
 
 
-def record_handed_out(out_dir: Path, finals: list[Path]) -> None:
+def record_handed_out(out_dir: Path, finals: list[Path], digests: list[str] | None = None) -> None:
     """Add the results just copied into `out_dir` to its record, so a later run knows them as its own even
-    after the cached transfer behind them changed (another method, a run that failed half way)."""
-    record = handed_out(out_dir) | {final.name: file_digest(final) for final in finals}
-    with atomic_path(out_dir / HANDED_OUT) as tmp:
+    after the cached transfer behind them changed (another method, a run that failed half way).
+    `digests`: the sha256 of what was copied (else read from the files, which someone may have replaced since)."""
+    digests = digests or [file_digest(final) for final in finals]
+    record = handed_out(out_dir) | {final.name: digest for final, digest in zip(finals, digests)}
+    with atomic_path(out_dir / HANDED_OUT, root=out_dir) as tmp:
         tmp.write_text(json.dumps(record, indent=1, sort_keys=True))
 
 
@@ -99,6 +102,31 @@ def check_no_foreign_files(out_dir: Path, finals: list[Path]) -> None:
         if final.is_symlink() or not final.is_file() or record.get(final.name) != file_digest(final):
             raise ConfigError(f"{display_path(final)}: already exists and is not the result of an earlier tritex run here; "
                               "a result would replace it, so move it away or choose another --out")
+
+
+def hand_out(out_dir: Path, result: Path, final: Path) -> str:
+    """Copy `result` to `final` (DIR/<stem>.glb) under the lock, and return the copy's sha256.
+
+    Checked again here, not only before the run: `final` must be absent or the copy an earlier run handed
+    out, unchanged; and the copy is placed without replacing anything, so a file put there while the
+    run worked (even between this check and the copy) is left as it is.
+    """
+    moved = (f"{display_path(final)}: was put there while the run worked and is not the result of an earlier tritex run "
+             f"here, so it was left as it is; the result is {display_path(result)}: move the file away and rerun")
+    try:
+        if os.path.lexists(final):
+            check_no_foreign_files(out_dir, [final])
+            os.unlink(final)
+        with atomic_path(final, replace=False, root=out_dir) as tmp:
+            shutil.copyfile(result, tmp)
+            digest = file_digest(tmp)
+        return digest
+    except ConfigError:
+        raise ConfigError(moved) from None
+    except WriteError as exc:
+        if exc.errno != errno.EEXIST:
+            raise
+        raise ConfigError(moved) from None
 
 
 def check_targets_mappable(targets: list[Path], resolved: dict) -> None:
@@ -133,6 +161,7 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
         if not p.is_file():
             raise MeshError(p, "file not found")
     out_dir = Path(os.path.abspath(out_dir))
+    check_no_braces(out_dir, "--out")  # Snakemake's --directory: 'o{1}' fails in a regular expression
     if not SNAKEFILE.is_file():
         raise ConfigError(f"{SNAKEFILE}: the workflow is not next to the package; run tritex from its repository checkout")
     config = oneshot_config(source, targets, method, preset)
@@ -156,6 +185,8 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
     base = snakemake_command(out_dir, "--configfile", config_path, "--profile", "none", "--workflow-profile", "none")
     with exclusive_use(out_dir) as lock:
         check_no_foreign_files(out_dir, list(finals.values()))
+        check_real_folders(out_dir / "results")  # the jobs and Snakemake write there by name
+        check_real_folders(out_dir / ".snakemake", levels=1)
         write_config(config_path, config)
         # only once the folder is ours
         follower = Follower(out_dir / "results" / "logs" / "tritex-run.log", workdir=out_dir, targets=len(chosen))
@@ -169,11 +200,13 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
         made = [name for name in wanted if wanted[name].is_file()]
         recorded = chunk_failures(out_dir)
         failed = {n: recorded.get(n, {"error": "no result was written"}) for n in wanted if n not in made}
-        for name in made:
-            check_transfer(wanted[name], method, src_name)
-            with atomic_path(finals[name]) as tmp:
-                shutil.copyfile(wanted[name], tmp)
-        record_handed_out(out_dir, [finals[name] for name in made])
+        copied: dict[Path, str] = {}
+        try:
+            for name in made:
+                check_transfer(wanted[name], method, src_name)
+                copied[finals[name]] = hand_out(out_dir, wanted[name], finals[name])
+        finally:
+            record_handed_out(out_dir, list(copied), list(copied.values()))
         if failed:
             listed = "; ".join(f"{chosen[n]}: {failed[n]['error']}" for n in sorted(failed)[:5])
             raise RuntimeError(f"{len(failed)} of {len(chosen)} targets failed ({len(made)} written to {display_path(out_dir)}): "

@@ -10,12 +10,14 @@ import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import unquote
 
 import numpy as np
 
-from tritex.runtime.atomic import json_bytes, write_bytes_atomic, write_files_together
-from tritex.runtime.errors import MeshError
+from tritex.runtime.atomic import check_destination, json_bytes, write_bytes_atomic, write_files_together
+from tritex.runtime.errors import MeshError, WriteError, display_path
 from tritex.runtime.json_file import read_json
+from tritex.geometry.gltf_header import read_header
 from tritex.geometry.mesh import Mesh
 from tritex.geometry.mesh_io import glb_bytes, load_mesh, save_glb
 from tritex.geometry.provenance import make_record, stamped
@@ -115,13 +117,53 @@ def _matrix(path, value, problem: str) -> np.ndarray:
 def normalize_file(
     src, out_glb, out_json, rotation_deg=(0.0, 0.0, 0.0), require_appearance=False, limits: Limits | None = None
 ) -> NormalizeResult:
+    """Normalize `src` into `out_glb` and its transform `out_json`, neither replacing a file it reads
+    nor a JSON it did not write (`check_normalize_outputs`)."""
     result = normalize(src, rotation_deg, require_appearance, limits)
+    check_normalize_outputs(src, out_glb, out_json)
     record = transform_record(result.transform, source=os.fsdecode(src), rotation_deg=list(map(float, rotation_deg)))
     settings = {"rotation_deg": record["rotation_deg"], "require_appearance": require_appearance,
                 "limits": dataclasses.asdict(limits or Limits())}
     glb = glb_bytes(result.mesh, make_record("normalize", Path(os.fsdecode(src)).name, settings))
-    write_files_together([(out_glb, glb), (out_json, json_bytes(record))])
+    fresh = [] if os.path.lexists(out_json) else [out_json]  # a JSON put there meanwhile is not ours either
+    write_files_together([(out_glb, glb), (out_json, json_bytes(record))], fresh=fresh)
     return result
+
+
+def files_read(src) -> list[Path]:
+    """`src` and the files beside it that its glTF JSON names (buffers, images), as the loader finds them."""
+    src = Path(os.fsdecode(src))
+    header = read_header(src)
+    entries = [entry for key in ("buffers", "images") if isinstance(header.get(key), list) for entry in header[key]]
+    uris = [entry.get("uri") for entry in entries if isinstance(entry, dict)]
+    names = {n for uri in uris if isinstance(uri, str) and not uri.startswith("data:") for n in (uri, unquote(uri))}
+    return [src, *(src.parent / name for name in sorted(names))]
+
+
+def is_normalization_record(path) -> bool:
+    """Whether `path` holds a transform JSON tritex writes: an object with `to_normalized` and `to_original`."""
+    try:
+        record = read_json(path, dict, "normalization transform")
+    except MeshError:
+        return False
+    return "to_normalized" in record and "to_original" in record
+
+
+def check_normalize_outputs(src, out_glb, out_json) -> None:
+    """Refuse outputs that would replace a file normalize reads (the input, by name, link or hard link, or a
+    buffer or image its glTF names) or a JSON that is not a transform tritex wrote: one WriteError naming it."""
+    read = files_read(src)
+    for out in (Path(os.fsdecode(out_glb)), Path(os.fsdecode(out_json))):
+        check_destination(out)
+        for used in read:
+            same = os.path.realpath(out) == os.path.realpath(used) or (
+                os.path.exists(out) and os.path.exists(used) and os.path.samefile(out, used))
+            if same:
+                what = f"the input mesh {display_path(read[0])}" if used == read[0] else f"a file the input {display_path(read[0])} reads"
+                raise WriteError(out, f"it is {what}, and normalize never replaces a file it reads; choose another output")
+    if os.path.lexists(out_json) and not is_normalization_record(out_json):
+        raise WriteError(out_json, "it exists and is not a normalization transform tritex wrote (a JSON object with "
+                                   "to_normalized and to_original), so normalize keeps it; move it away or give --transform")
 
 
 def simplify_file(src, out_glb, max_faces: int) -> Mesh:

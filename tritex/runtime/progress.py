@@ -17,6 +17,8 @@ import time
 from collections import Counter, deque
 from pathlib import Path
 
+from tritex.runtime.atomic import open_new
+
 JOB_START = re.compile(r"^(?:local)?(?:rule|checkpoint) (\w+):$")
 JOB_ID = re.compile(r"^\s+jobid: (\d+)$")
 JOB_DONE = re.compile(r"^Finished jobid: (\d+)")
@@ -118,8 +120,7 @@ class Follower:
     def __init__(self, log_path, out=None, workdir=None, targets: int = 0):
         self.out = out or sys.stderr
         self.log_path = Path(log_path)
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        self.log = open(self.log_path, "w")
+        self.log = open_new(self.log_path, root=workdir)  # never through a link at its name or among its folders
         self.progress = Progress(workdir, targets)
         self.tty = self.out.isatty()
         self.tail: deque[str] = deque(maxlen=FAILURE_TAIL)

@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+from tritex.runtime.atomic import open_in_place
 from tritex.runtime.errors import ConfigError
 from tritex.runtime.snakemake_runner import tool_env
 
@@ -35,10 +36,11 @@ def child_env() -> dict:
 
 @contextlib.contextmanager
 def exclusive_use(out_dir: Path):
-    """Hold DIR/.tritex-run.lock for the block (yields its fd); refuse if another run holds it."""
+    """Hold DIR/.tritex-run.lock for the block (yields its fd); refuse if another run holds it, or if the
+    lock's name is a link or a file with other names (its pid is written over it: `open_in_place`)."""
     import fcntl
 
-    fd = os.open(out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
+    fd = open_in_place(out_dir / LOCK_NAME, root=out_dir)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

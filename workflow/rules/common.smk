@@ -22,6 +22,11 @@ from snakemake.scheduling.job_scheduler import JobScheduler
 # process then schedules many times a second, beside the jobs (tritex/runtime/scheduler_timers.py).
 one_pending_timer(JobScheduler)
 
+# Every rule's `> {log:q} 2>&1`: Snakemake removes a job's old log (a link itself, not its target) before
+# the job, and noclobber makes bash create the log exclusively, so a link put at its name meanwhile is
+# refused, never written through. The rest is Snakemake's own prefix for bash.
+shell.prefix("set -euo pipefail; set -o noclobber; ")
+
 try:
     for _path in workflow.configfiles:
         load_yaml(_path)  # Snakemake's own reading keeps the last of a duplicated key silently
