@@ -151,13 +151,18 @@ def test_braces_in_a_config_path_are_one_line_at_snakemake_n(tmp_path, where):
     assert "Building DAG of jobs" not in out and not (work / "results").exists()
 
 
-def test_braces_in_a_target_of_tritex_run_are_one_line(tmp_path, capsys):
-    target = tmp_path / "fish{1}.glb"
+@pytest.mark.parametrize("option", ["--target", "--out"])
+def test_braces_in_a_target_or_the_folder_of_tritex_run_are_one_line(tmp_path, capsys, option):
+    target, out = tmp_path / "fish.glb", tmp_path / "out"
+    if option == "--target":
+        target = tmp_path / "fish{1}.glb"
+    else:
+        out = tmp_path / "out{1}"
     target.write_bytes((DEMO / "fish" / "shark.glb").read_bytes())
-    out = tmp_path / "out"
     code = main(["run", "--source", str(DEMO / "fish" / "blub.glb"), "--target", str(target), "--out", str(out)])
+    braced = target if option == "--target" else out
     assert code == 2
-    assert error_lines(capsys) == [f"tritex run: error: --target: path '{target}' holds '{{' or '}}', which Snakemake reads "
+    assert error_lines(capsys) == [f"tritex run: error: {option}: path '{braced}' holds '{{' or '}}', which Snakemake reads "
                                    "as a wildcard (it would track another file, or fail); rename the file, or name a link "
                                    "to it, without braces"]
     assert not out.exists()
