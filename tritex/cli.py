@@ -568,6 +568,8 @@ def _batch(p):
     p.add_argument("--after", nargs="*", default=[], help="manifests of the stages this one reads (why an input is missing)")
     p.add_argument("--item-args", default="", help="arguments added to every item's command that change how it runs, "
                                                    "not what it writes (not part of the stamps)")
+    p.add_argument("--outputs-check", default="", help="the job's outputs_check param (tritex.runtime.batch.outputs_check), "
+                                                       "kept in the manifest")
 
     def run(a):
         import json
@@ -577,7 +579,8 @@ def _batch(p):
 
         items = json.loads(sys.stdin.read() if a.items == "-" else a.items)
         runtime = shlex.split(a.item_args) + (["--threads", str(a.threads)] if a.threads else [])
-        run_chunk(main, a.stage, items, a.manifest, a.stamps, a.code_version, runtime_args=runtime, after=a.after)
+        run_chunk(main, a.stage, items, a.manifest, a.stamps, a.code_version, runtime_args=runtime, after=a.after,
+                  outputs_check=a.outputs_check)
 
     return run
 

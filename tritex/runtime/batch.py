@@ -9,9 +9,17 @@ per-target rule runs) in this process, so the per-target files are the same file
 - **Chunks.** A target's chunk is a hash of its name, among a power of two of chunks: adding a
   target changes one chunk, and the chunks regroup only when the count doubles.
 - **Per-target cache.** Snakemake reruns a chunk's job when its item list, settings or code change,
-  but an item whose outputs exist and whose stamp (a digest of its command, the stage's code
-  version and its input files' bytes) matches is kept as it is: a new target in a chunk costs one
-  target's work.
+  but an item whose stamp (a digest of its command, the stage's code version and its input files'
+  bytes, and each output's sha256) matches is kept as it is: a new target in a chunk costs one
+  target's work. The stamp goes before the command runs, so a job killed half way never leaves an
+  old stamp beside a new output, and an output that is not the one stamped (replaced, edited) is redone.
+- **Killed items.** A marker beside the stamp says which item is running. An item that kills the
+  process (a crash in a native library, the out-of-memory killer) leaves it, and when the job runs
+  again that item fails with a one-line error instead of killing it once more; it is retried once
+  its key (command, code version, input bytes) changes, or when its marker is deleted.
+- **Outputs Snakemake does not see.** Snakemake knows a chunk by its manifest alone; `outputs_check`
+  gives the job a param that changes when an output the manifest says was made is gone, so the
+  chunk is planned again and redoes that item (docs/cluster.md says why this way).
 - **Failures.** An item that fails (or whose inputs an earlier stage could not make) loses its
   outputs and stamp and is listed in the chunk's manifest with its one-line error; the others go
   on. `collect_failures` names each broken target once, at the stage where it broke
@@ -28,11 +36,15 @@ import hashlib
 import io
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 KEPT, DONE, FAILED, SKIPPED = "kept", "done", "failed", "skipped"
+KILLED = ("killed its process during an earlier run (signal or out of memory); not retried until its command, "
+          "code or inputs change")
 
 
 def chunk_count(targets: int, per_chunk: int) -> int:
@@ -63,11 +75,37 @@ def item_key(item: dict, version: str, digests: dict) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
 
 
-def _stamp_path(stamps: Path, name: str) -> Path:
-    path = (stamps / f"{name}.json").resolve()
+def _stamp_path(stamps: Path, name: str, suffix: str = ".json") -> Path:
+    """An item's stamp (`.json`) or running marker (`.running`) in the stage's stamp folder."""
+    path = (stamps / f"{name}{suffix}").resolve()
     if not path.is_relative_to(stamps.resolve()):
         raise ValueError(f"item name {name!r} leaves the stamp folder {stamps}")
     return path
+
+
+def _record(path: Path) -> dict:
+    """A stamp or running marker as written; {} when there is none (or it is not one of ours)."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
+def _output_digests(outputs: list[str]) -> dict[str, str] | None:
+    """Each output's sha256, or None when one is missing."""
+    if not all(os.path.isfile(p) for p in outputs):
+        return None
+    return {p: _digest_file(p, {}) for p in outputs}
+
+
+def _is_current(stamp: Path, key: str, outputs: list[str]) -> bool:
+    """Whether the stamp is for this key and every output is, byte for byte, the one it stamped."""
+    record = _record(stamp)
+    if record.get("key") != key:
+        return False
+    digests = _output_digests(outputs)
+    return digests is not None and record.get("outputs") == digests
 
 
 def _remove(paths) -> None:
@@ -112,53 +150,124 @@ def earlier_failures(manifests) -> dict[str, dict]:
     return out
 
 
-def run_chunk(main, stage: str, items: list[dict], manifest_path, stamps, version: str, runtime_args=(), after=()) -> dict:
+class Interrupted(BaseException):
+    """The job was told to stop (SIGTERM: a time limit, a cancelled job): the item running is not to blame."""
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts():
+    """While a chunk runs, SIGTERM raises Interrupted (as Ctrl-C raises KeyboardInterrupt), so the item it
+    stops takes its running marker away and is tried again next time."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run_item(main, item: dict, key: str, stamp: Path, marker: Path, runtime_args) -> dict:
+    """Run one item's command, its stamp gone and its running marker in place until it returns; its
+    status (and error). A signal or the out-of-memory killer that ends the process leaves the marker."""
+    from tritex.runtime.atomic import write_json_atomic
+
+    _remove([stamp])
+    write_json_atomic(marker, {"key": key})
+    try:
+        ok, err = _run_command(main, list(item["argv"]) + list(runtime_args))
+    except BaseException:  # stopped from outside (Interrupted, KeyboardInterrupt)
+        _remove([marker])
+        raise
+    digests = _output_digests(item["outputs"]) if ok else None
+    if digests is not None:
+        write_json_atomic(stamp, {"key": key, "outputs": digests})
+        result = {"status": DONE}
+    else:
+        _remove(item["outputs"])
+        result = {"status": FAILED, "error": _last_error(err) if not ok else "no output written"}
+    _remove([marker])
+    return result
+
+
+def _item_status(main, item: dict, stamps: Path, version: str, digests: dict, upstream: dict, stage: str, runtime_args) -> dict:
+    """Skip an item whose inputs are missing, keep a current one, fail one that killed an earlier run, run the rest."""
+    stamp, marker = _stamp_path(stamps, item["name"]), _stamp_path(stamps, item["name"], ".running")
+    missing = [p for p in item["inputs"] if not os.path.isfile(p)]
+    if missing:
+        _remove(item["outputs"] + [stamp])
+        cause = upstream.get(item["target"])
+        return {"status": SKIPPED, "error": cause["error"] if cause else f"missing input {missing[0]}",
+                "failed_stage": cause["stage"] if cause else stage}
+    key = item_key(item, version, digests)
+    if _is_current(stamp, key, item["outputs"]):
+        _remove([marker])
+        return {"status": KEPT}
+    if _record(marker).get("key") == key:
+        _remove(item["outputs"] + [stamp])
+        return {"status": FAILED, "error": KILLED}
+    return _run_item(main, item, key, stamp, marker, runtime_args)
+
+
+def run_chunk(main, stage: str, items: list[dict], manifest_path, stamps, version: str, runtime_args=(), after=(),
+              outputs_check: str = "") -> dict:
     """Run or keep every item of a chunk with `main` (`tritex.cli.main`) and write its manifest; returns the manifest.
 
     An item is {name, target, argv, inputs, outputs}: `argv` is the `tritex` command without the
     runtime-only arguments (`runtime_args`, e.g. --threads), which reach every command but not the stamp.
     `after` are the manifests of the stages this one reads, to say why a missing input is missing.
+    `outputs_check` is the job's `outputs_check` param, kept in the manifest for the next plan.
     """
     from tritex.runtime.atomic import write_json_atomic
 
     stamps = Path(stamps)
+    for item in items:
+        _stamp_path(stamps, item["name"])
     upstream = earlier_failures(after)
     digests: dict[str, str] = {}
     records = []
     start = time.monotonic()
-    for index, item in enumerate(items, 1):
-        record = {"name": item["name"], "target": item["target"], "outputs": item["outputs"]}
-        stamp = _stamp_path(stamps, item["name"])
-        missing = [p for p in item["inputs"] if not os.path.isfile(p)]
-        began = time.monotonic()
-        if missing:
-            _remove(item["outputs"] + [stamp])
-            cause = upstream.get(item["target"])
-            record |= {"status": SKIPPED, "error": cause["error"] if cause else f"missing input {missing[0]}"}
-            record["failed_stage"] = cause["stage"] if cause else stage
-        else:
-            key = item_key(item, version, digests)
-            current = stamp.is_file() and json.loads(stamp.read_text()).get("key") == key
-            if current and all(os.path.isfile(p) for p in item["outputs"]):
-                record["status"] = KEPT
-            else:
-                ok, err = _run_command(main, list(item["argv"]) + list(runtime_args))
-                if ok and all(os.path.isfile(p) for p in item["outputs"]):
-                    write_json_atomic(stamp, {"key": key})
-                    record["status"] = DONE
-                else:
-                    _remove(item["outputs"] + [stamp])
-                    record |= {"status": FAILED, "error": _last_error(err) if not ok else "no output written"}
-        records.append(record)
-        elapsed = time.monotonic() - start
-        left = elapsed / index * (len(items) - index)
-        print(f"[{stage} {index}/{len(items)}] {item['name']}: {record['status']} in {time.monotonic() - began:.1f} s "
-              f"(about {left:.0f} s left)", file=sys.stderr, flush=True)
+    with _sigterm_interrupts():
+        for index, item in enumerate(items, 1):
+            began = time.monotonic()
+            try:
+                status = _item_status(main, item, stamps, version, digests, upstream, stage, runtime_args)
+            except Interrupted as exc:
+                raise SystemExit(f"tritex batch {stage}: stopped by {exc} during {item['name']}, which is tried again next time")
+            records.append({"name": item["name"], "target": item["target"], "outputs": item["outputs"]} | status)
+            elapsed = time.monotonic() - start
+            left = elapsed / index * (len(items) - index)
+            print(f"[{stage} {index}/{len(items)}] {item['name']}: {status['status']} in {time.monotonic() - began:.1f} s "
+                  f"(about {left:.0f} s left)", file=sys.stderr, flush=True)
     counts = {s: sum(r["status"] == s for r in records) for s in (DONE, KEPT, FAILED, SKIPPED)}
-    manifest = {"stage": stage, "counts": counts, "items": records}
+    manifest = {"stage": stage, "counts": counts, "items": records, "outputs_check": outputs_check}
     write_json_atomic(manifest_path, manifest)
     print(f"[{stage}] {len(records)} items: " + ", ".join(f"{n} {s}" for s, n in counts.items()), file=sys.stderr)
     return manifest
+
+
+def outputs_check(manifest_path) -> str:
+    """The chunk job's `outputs_check` param, read when Snakemake plans: the value the manifest kept while
+    every output it says its items made is there, else a new value, so that Snakemake's params
+    trigger plans the job again (and the job redoes the items whose outputs are gone). A stat per
+    output, no hashing: the job compares the bytes."""
+    path = Path(manifest_path)
+    try:
+        manifest = json.loads(path.read_text())
+        kept = str(manifest.get("outputs_check", ""))
+        gone = [p for item in manifest["items"] if item["status"] in (DONE, KEPT) for p in item["outputs"] if not os.path.isfile(p)]
+    except FileNotFoundError:
+        return ""
+    except (OSError, ValueError, AttributeError, KeyError, TypeError):  # not a manifest of ours: plan the job again
+        return f"unreadable manifest ({path.stat().st_mtime_ns})"
+    if not gone:
+        return kept
+    return f"{len(gone)} made output(s) gone, first {gone[0]} ({hashlib.sha256(repr((kept, gone)).encode()).hexdigest()[:12]})"
 
 
 def produced(manifests) -> list[str]:

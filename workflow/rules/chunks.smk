@@ -95,11 +95,14 @@ rule chunk:
         after=lambda wildcards: " ".join(chunk_manifest(s, wildcards.chunk) for s in CHUNK_STAGES[wildcards.stage].after),
         runtime=chunk_runtime_args,
         version=lambda wildcards: CODE_VERSION[CHUNK_STAGES[wildcards.stage].command],
+        # changes when an output the manifest says was made is gone, so the job is planned again (batch.outputs_check)
+        outputs_check=lambda wildcards: outputs_check(chunk_manifest(wildcards.stage, wildcards.chunk)),
     log:
         "results/logs/chunks/{stage}/{chunk}.log",
     benchmark:
         "results/benchmarks/chunks/{stage}/{chunk}.tsv"
     threads: 1
+    retries: 2  # an item that kills the process fails on the next attempt, and the rest of the chunk runs
     resources:
         mem_mb=lambda wildcards, attempt: CHUNK_STAGES[wildcards.stage].mem_mb * attempt,
         runtime=lambda wildcards: max(10, round(CHUNK_STAGES[wildcards.stage].minutes_per_item * len(chunk_items(wildcards.stage, wildcards.chunk)))),
@@ -110,7 +113,7 @@ rule chunk:
         # the items reach `tritex batch` on stdin (printf is a shell builtin): no argument length limit applies
         "printf '%s' {params.commands} | tritex batch {wildcards.stage} {output:q} --items - "
         "--stamps results/chunks/{wildcards.stage}/stamps --code-version {params.version} --after {params.after} "
-        "--item-args={params.runtime} --threads {threads} > {log:q} 2>&1"
+        "--item-args={params.runtime} --outputs-check={params.outputs_check:q} --threads {threads} > {log:q} 2>&1"
 
 
 rule failures:

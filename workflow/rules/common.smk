@@ -13,7 +13,7 @@ from tritex.config.loading import NAME, asset_table, load_yaml, resolve, validat
 from tritex.scene.assignment import scene_assignments, unmatched_scene_globs
 from tritex.config.settings import uses_views, weight_keys
 from tritex.model.heads import HEADS
-from tritex.runtime.batch import chunk_count, chunk_of
+from tritex.runtime.batch import chunk_count, chunk_of, outputs_check
 from tritex.transfer.methods import METHODS
 from tritex.runtime.scheduler_timers import one_pending_timer
 from snakemake.scheduling.job_scheduler import JobScheduler
