@@ -15,6 +15,7 @@ from tritex.cli import main
 from tritex.features import FeatureConfig, feature_attrs
 from tritex.features.store import write_features
 from tritex.geometry.provenance import make_record, stamped
+from tritex.model import train  # noqa: F401 - imported here, its `log=sys.stderr` default is not one test's closed capture
 from tritex.oneshot import handed_out
 from tritex.runtime.json_file import MAX_BYTES, MAX_DEPTH, read_json
 
@@ -73,19 +74,22 @@ def test_a_frame_of_the_right_type_but_no_matrix_is_one_line(tmp_path, capsys, n
     assert not out.exists()
 
 
-def test_a_list_as_trains_transform_is_one_line(tmp_path, capsys, normalized_fish):
+@pytest.mark.parametrize("option", ["--transforms", "--normalization"])
+def test_a_list_as_trains_transform_is_one_line_before_training(tmp_path, capsys, normalized_fish, option):
+    """The normalization JSON is read before the first step, not when the checkpoint is written."""
     ball = trimesh.creation.icosphere(1)
     features = tmp_path / "f.h5"
     write_features(features, np.random.default_rng(0).normal(size=(len(ball.vertices), 4)), ball.vertices, ball.faces,
                    feature_attrs(FeatureConfig()))
-    transform = hostile_file(tmp_path / "variant.json", "list")
+    transform = hostile_file(tmp_path / "t.json", "list")
+    variants = ["--transforms", str(transform)] if option == "--transforms" else ["--normalization", str(transform)]
     out = tmp_path / "model.pt"
-    code = main(["train", str(normalized_fish / "n.glb"), str(out), "--features", str(features), str(features),
-                 "--transforms", str(transform), "--steps", "1"])
+    code = main(["train", str(normalized_fish / "n.glb"), str(out), "--features", str(features),
+                 *([str(features)] if option == "--transforms" else []), *variants, "--steps", "1"])
     assert code == 2
     assert error_lines(capsys)[-1] == (f"tritex train: error: {transform}: cannot read transform: "
                                        "expected a JSON object at the top level, found a list")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.h5", "variant.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.h5", "t.json"]
 
 
 def test_hostile_pair_scores_and_scene_plans_are_one_line(tmp_path, capsys):

@@ -375,6 +375,7 @@ def train(
         raise MeshError(source_glb, "the source has no appearance to learn")
     lap("source mesh")
     variants, pca, feature_attrs = load_variants(feature_paths, transform_paths, cfg.feature_dims)
+    normalization = None if normalization_json is None else read_transform(normalization_json).tolist()  # before training
     cfg.feature_dims = pca.dims
     lap("variants")
     bank = build_view_bank(mesh, cfg.view_bank, cfg.view_size, cfg.seed)
@@ -410,7 +411,7 @@ def train(
             "model_config": model_cfg.to_dict(),
             "pca": pca.to_dict(),
             "features": feature_attrs,
-            "normalization": None if normalization_json is None else read_transform(normalization_json).tolist(),
+            "normalization": normalization,
             "nn": nn,
             "threads": thread_info,
             "thread_choices": [list(c) for c in tuner.choices],
