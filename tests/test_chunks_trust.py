@@ -138,7 +138,7 @@ def test_a_stamp_without_output_digests_is_not_trusted(tmp_path):
 
 def test_the_outputs_check_changes_when_a_made_output_is_gone_and_holds_after_the_rerun(tmp_path):
     """Defect 4, the param behind it: the value the manifest kept while its outputs are there, a new
-    one when one is gone (each time), and the rerun with that value redoes only that item."""
+    one when one is gone (each time) or replaced, and the rerun with that value redoes only that item."""
     _inputs(tmp_path, a=b"mesh a", b=b"mesh b")
     manifest = tmp_path / "m.json"
     assert outputs_check(manifest) == ""  # no manifest yet: the job is planned for that anyway
@@ -147,13 +147,19 @@ def test_the_outputs_check_changes_when_a_made_output_is_gone_and_holds_after_th
 
     os.unlink(tmp_path / "out" / "b")
     gone = outputs_check(manifest)
-    assert gone.startswith(f"1 made output(s) gone, first {tmp_path / 'out' / 'b'} (")
+    assert gone.startswith(f"1 made output(s) gone or changed, first {tmp_path / 'out' / 'b'} (")
     rerun = _run(tmp_path, ["a", "b"], outputs_check=gone)
     assert _statuses(rerun) == {"a": "kept", "b": "done"}
     assert outputs_check(manifest) == gone  # as the job recorded it: nothing more to do
 
     os.unlink(tmp_path / "out" / "b")  # gone once more: a value unlike the recorded one
     assert outputs_check(manifest) not in ("", gone)
+    _run(tmp_path, ["a", "b"], outputs_check="mended")
+    (tmp_path / "out" / "a").write_bytes(b"a 12-face box with a forged tritex record")  # another size and time
+    forged = outputs_check(manifest)
+    assert forged.startswith(f"1 made output(s) gone or changed, first {tmp_path / 'out' / 'a'} (")
+    assert _statuses(_run(tmp_path, ["a", "b"], outputs_check=forged)) == {"a": "done", "b": "kept"}
+    assert outputs_check(manifest) == forged
     manifest.write_text("[1, 2")
     assert outputs_check(manifest).startswith("unreadable manifest")
 
@@ -163,10 +169,11 @@ def _files_outside_results(work):
             if p.is_file() and p.relative_to(work).parts[0] not in ("results", ".snakemake")}
 
 
-@pytest.mark.slow  # five Snakemake runs: about 20-30 s on 2 busy cores
+@pytest.mark.slow  # eight Snakemake runs: about 40 s on 2 busy cores
 def test_snakemake_plans_a_chunk_again_when_its_output_is_gone(tmp_path):
-    """Defect 4 end to end: a chunked target's normalized mesh deleted, the dry run plans its chunk,
-    the run redoes that item alone, and then there is nothing to do; no file outside results/ changes."""
+    """Defects 4 and 5 end to end: a chunked target's normalized mesh deleted, the dry run plans its
+    chunk, the run redoes that item alone, and then there is nothing to do; the same for another
+    target's mesh put in place of one; no file outside results/ changes."""
     _chunked_project(tmp_path, ("shark", "pig"), targets=10)
     before = _files_outside_results(tmp_path)
     manifest = "results/chunks/normalize/0.json"
@@ -181,4 +188,13 @@ def test_snakemake_plans_a_chunk_again_when_its_output_is_gone(tmp_path):
     assert {i["name"]: i["status"] for i in items} == {"pig": "done", "shark": "kept"}
     assert (tmp_path / "results/normalized/pig.glb").stat().st_size > 1000
     assert "Nothing to be done" in run_snakemake(tmp_path, "-n", "--cores", "1", manifest).stdout
+
+    shark = tmp_path / "results/normalized/shark.glb"
+    made = shark.read_bytes()
+    shark.write_bytes((tmp_path / "results/normalized/pig.glb").read_bytes())  # another mesh's result in its place
+    assert "results/normalized/shark.glb" in run_snakemake(tmp_path, "-n", "--cores", "1", manifest).stdout
+    run_snakemake(tmp_path, "--cores", "1", manifest)
+    items = json.loads((tmp_path / manifest).read_text())["items"]
+    assert {i["name"]: i["status"] for i in items} == {"pig": "kept", "shark": "done"}
+    assert shark.read_bytes() == made
     assert _files_outside_results(tmp_path) == before

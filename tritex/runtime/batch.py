@@ -18,8 +18,8 @@ per-target rule runs) in this process, so the per-target files are the same file
   again that item fails with a one-line error instead of killing it once more; it is retried once
   its key (command, code version, input bytes) changes, or when its marker is deleted.
 - **Outputs Snakemake does not see.** Snakemake knows a chunk by its manifest alone; `outputs_check`
-  gives the job a param that changes when an output the manifest says was made is gone, so the
-  chunk is planned again and redoes that item (docs/cluster.md says why this way).
+  gives the job a param that changes when an output the manifest says was made is gone or has
+  another size or time, so the chunk is planned again and redoes that item (docs/cluster.md says why this way).
 - **Failures.** An item that fails (or whose inputs an earlier stage could not make) loses its
   outputs and stamp and is listed in the chunk's manifest with its one-line error; the others go
   on. `collect_failures` names each broken target once, at the stage where it broke
@@ -239,7 +239,10 @@ def run_chunk(main, stage: str, items: list[dict], manifest_path, stamps, versio
                 status = _item_status(main, item, stamps, version, digests, upstream, stage, runtime_args)
             except Interrupted as exc:
                 raise SystemExit(f"tritex batch {stage}: stopped by {exc} during {item['name']}, which is tried again next time")
-            records.append({"name": item["name"], "target": item["target"], "outputs": item["outputs"]} | status)
+            record = {"name": item["name"], "target": item["target"], "outputs": item["outputs"]} | status
+            if status["status"] in (DONE, KEPT):
+                record["stats"] = {p: _stat(p) for p in item["outputs"]}
+            records.append(record)
             elapsed = time.monotonic() - start
             left = elapsed / index * (len(items) - index)
             print(f"[{stage} {index}/{len(items)}] {item['name']}: {status['status']} in {time.monotonic() - began:.1f} s "
@@ -251,23 +254,36 @@ def run_chunk(main, stage: str, items: list[dict], manifest_path, stamps, versio
     return manifest
 
 
+def _stat(path: str) -> list[int]:
+    """What a plan can afford to compare of a file: its size and modification time."""
+    st = os.stat(path)
+    return [st.st_size, st.st_mtime_ns]
+
+
+def _changed(item: dict) -> list[str]:
+    """The outputs of a made or kept item that are gone, or not the size and time the manifest saw."""
+    seen = item.get("stats", {})
+    return [p for p in item["outputs"] if not os.path.isfile(p) or (p in seen and _stat(p) != seen[p])]
+
+
 def outputs_check(manifest_path) -> str:
     """The chunk job's `outputs_check` param, read when Snakemake plans: the value the manifest kept while
-    every output it says its items made is there, else a new value, so that Snakemake's params
-    trigger plans the job again (and the job redoes the items whose outputs are gone). A stat per
-    output, no hashing: the job compares the bytes."""
+    every output it says its items made is there as it saw it (size and time), else a new value, so
+    that Snakemake's params trigger plans the job again (and the job redoes the items whose outputs
+    are gone or are not the bytes stamped). A stat per output, no hashing: the job compares the bytes."""
     path = Path(manifest_path)
     try:
         manifest = json.loads(path.read_text())
         kept = str(manifest.get("outputs_check", ""))
-        gone = [p for item in manifest["items"] if item["status"] in (DONE, KEPT) for p in item["outputs"] if not os.path.isfile(p)]
+        changed = [p for item in manifest["items"] if item["status"] in (DONE, KEPT) for p in _changed(item)]
     except FileNotFoundError:
         return ""
     except (OSError, ValueError, AttributeError, KeyError, TypeError):  # not a manifest of ours: plan the job again
         return f"unreadable manifest ({path.stat().st_mtime_ns})"
-    if not gone:
+    if not changed:
         return kept
-    return f"{len(gone)} made output(s) gone, first {gone[0]} ({hashlib.sha256(repr((kept, gone)).encode()).hexdigest()[:12]})"
+    digest = hashlib.sha256(repr((kept, changed)).encode()).hexdigest()[:12]
+    return f"{len(changed)} made output(s) gone or changed, first {changed[0]} ({digest})"
 
 
 def produced(manifests) -> list[str]:
