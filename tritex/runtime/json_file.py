@@ -15,8 +15,8 @@ import stat
 
 from tritex.runtime.errors import MeshError
 
-# Side files are a few KB (a chunk manifest of thousands of targets, a few MB); nothing tritex writes nests
-# past 6 levels or holds an integer past 20 digits.
+# What tritex writes stays far below these: a few MB at most (the record of every result handed out),
+# nested at most 6 levels, integers of at most 20 digits.
 MAX_BYTES = 16 * 1024 * 1024
 MAX_DEPTH = 64
 MAX_INT_DIGITS = 100
