@@ -49,24 +49,10 @@ def category_inputs(features: dict):
 
 
 def operators(spectral, k: int) -> dict:
-    """DiffusionNet's operators on one spectral mesh (geomfum's mesh Laplacian, spectrum and gradients),
-    computed once, and the basis the loss solves maps in (the features stage's own eigenpairs)."""
-    import numpy as np
-    import torch
-    from geomfum.shape import TriangleMesh
+    """DiffusionNet's operators on one spectral mesh, computed once (`tritex.features.ulrssm_operators`)."""
+    from tritex.features.ulrssm_operators import operators as diffusion_operators
 
-    def sparse(m):
-        m = m.tocoo()
-        return torch.sparse_coo_tensor(np.vstack([m.row, m.col]), m.data.astype(np.float32), m.shape).coalesce()
-
-    mesh = TriangleMesh(np.asarray(spectral.vertices, np.float64), np.asarray(spectral.faces, np.int64))
-    laplacian, mass = mesh.laplacian.find()
-    evals, evecs = mesh.laplacian.find_spectrum(spectrum_size=k)
-    grad = mesh.gradient.gradient_matrix
-    f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
-    return {"frames": f32(mesh.vertex_tangent_frames)[None], "mass": f32(mass.diagonal())[None],
-            "L": sparse(laplacian).unsqueeze(0), "evals": f32(evals)[None], "evecs": f32(evecs)[None],
-            "gradX": sparse(grad.real).unsqueeze(0), "gradY": sparse(grad.imag).unsqueeze(0)}
+    return diffusion_operators(spectral.vertices, spectral.faces, k)
 
 
 def network(in_channels: int):

@@ -1,0 +1,249 @@
+"""ULRSSM's trained feature extractors (`tritex.features.ulrssm`) on the keypoint benchmark, against the axiomatic descriptor.
+
+The meshes are bench_keypoints.py's own (canonical frame, simplified, geometric features with the spectrum);
+each mesh's learned features are computed once on its spectral mesh, per checkpoint, and cached. For every
+ordered same-category pair, with each checkpoint asked for (default: the category's, `checkpoint_for`, and
+for fish and birds both, to choose theirs):
+  nn (learned)            each target keypoint takes the source spectral vertex nearest in learned-feature
+                          space (cosine), the raw features alone
+  spectral map (learned)  the functional map fitted from the learned descriptors (`correspond.functional_map`
+                          and `precise_map`, fmap's first step; ZoomOut included)
+  spectral map (axiomatic) the same from the features stage's descriptors (what fmap does)
+  fmap (learned)          the whole fmap (`correspond.fit_map`: starts, registration, pieces) from the learned
+                          descriptors, on --fmap-pairs pairs of each category spread over its list (17 s a pair idle)
+  nn, fmap (axiomatic, committed)  the same pairs' nn and fmap rows of the committed benchmarks/results/keypoints.json
+Scores as bench_keypoints.py: PCK at 5 % and 10 % of the longest side, mean error, pairs with a swap.
+--frames instead scores nn (smal) on the quadrupeds in each of the eight frames with Y or Z up, to check
+`tritex.features.ulrssm.SMAL_FRAME`.
+
+Run: .venv/bin/python benchmarks/bench_ulrssm.py --threads 1
+Writes results/bench/ulrssm.md and benchmarks/results/ulrssm.json (--frames: ulrssm_frames).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_keypoints  # noqa: E402
+import benchenv  # noqa: E402
+import caches  # noqa: E402
+import reporting  # noqa: E402
+
+FEATURE_MODULES = caches.PREPARE_MODULES + ["tritex.features.ulrssm", "tritex.features.ulrssm_operators",
+                                            "tritex.features.ulrssm_weights"]
+BOTH = ("fish", "birds")  # the kinds with no checkpoint of their own: both are measured
+
+
+def frames():
+    """The eight frames with Y or Z up: rows are the new axes in the canonical frame."""
+    import numpy as np
+
+    def yaw(deg):
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+    z_up = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)  # canonical +Y becomes +Z, +Z becomes -Y
+    return {f"{up} up, yaw {deg}": (base @ yaw(deg)).round(12) for up, base in (("Y", np.eye(3)), ("Z", z_up))
+            for deg in (0, 90, 180, 270)}
+
+
+def learned(name: str, spectral, checkpoint: str, cache: Path, frame=None):
+    """(n, 256) learned features at the spectral vertices, cached per mesh, checkpoint and frame."""
+    import numpy as np
+
+    from tritex.features import ulrssm
+
+    key = caches.cache_key({"mesh": name, "vertices": len(spectral.vertices), "checkpoint": checkpoint,
+                            "frame": None if frame is None else frame.tolist()}, FEATURE_MODULES)
+    path = cache / f"{name}-{checkpoint}-{key}.npy"
+    if path.exists():
+        return np.load(path)
+    saved = ulrssm.SMAL_FRAME
+    if frame is not None:
+        ulrssm.SMAL_FRAME = frame
+    try:
+        out = ulrssm.learned_features(spectral.vertices, spectral.faces, checkpoint)
+    finally:
+        ulrssm.SMAL_FRAME = saved
+    cache.mkdir(parents=True, exist_ok=True)
+    np.save(path.with_suffix(".tmp.npy"), out)
+    path.with_suffix(".tmp.npy").rename(path)
+    return out
+
+
+def nn_points(source, source_feats, target, target_feats, keypoints: dict) -> dict:
+    """Each target keypoint's nearest source spectral vertex in learned-feature space (cosine)."""
+    import numpy as np
+
+    from tritex.features.spectral import locate
+
+    names = sorted(keypoints)
+    face, bary = locate(target.vertices, target.faces, np.array([keypoints[n] for n in names], np.float64))
+    query = np.einsum("nk,nkd->nd", bary, target_feats[target.faces[face]].astype(np.float64))
+    best = np.argmax(query @ source_feats.T.astype(np.float64), axis=1)
+    return dict(zip(names, source.vertices[best]))
+
+
+def spectral_points(source, source_desc, target, target_desc, keypoints: dict) -> dict:
+    """fmap's first step alone (functional map, ZoomOut, precise map) at the target keypoints."""
+    import numpy as np
+
+    from tritex.features.spectral import locate
+    from tritex.transfer.correspond import MapSettings, functional_map, precise_map
+
+    fm, p2p = functional_map(source, source_desc, target, target_desc, MapSettings())
+    face, bary = precise_map(source, target, fm, p2p)
+    mapped = np.einsum("nk,nkd->nd", bary, source.vertices[source.faces[face]])
+    names = sorted(keypoints)
+    tf, tb = locate(target.vertices, target.faces, np.array([keypoints[n] for n in names], np.float64))
+    return dict(zip(names, np.einsum("nk,nkd->nd", tb, mapped[target.faces[tf]])))
+
+
+def row(category, s, t, method, score, seconds) -> dict:
+    return {"category": category, "source": s, "target": t, "method": method, "keypoints": score["keypoints"],
+            "pck5": score["pck5"], "pck10": score["pck10"], "mean error": score["mean_error"],
+            "swaps": len(score["swaps"]), "seconds": seconds}
+
+
+def committed(method: str) -> dict:
+    """(source, target) -> the committed keypoint benchmark's row of `method` (its cells are strings)."""
+    pairs = json.loads((Path(__file__).resolve().parent / "results" / "keypoints.json").read_text())["tables"]["pairs"]
+    rows = [dict(zip(pairs["columns"], cells)) for cells in pairs["rows"]]
+    kinds = {"keypoints": int, "pck5": float, "pck10": float, "mean error": float, "swaps": int}
+    return {(r["source"], r["target"]): {k: f(r[k]) for k, f in kinds.items()} for r in rows if r["method"] == method}
+
+
+def summary_of(rows: list[dict]) -> list[dict]:
+    """bench_keypoints.summarise per category over the methods it has, then each method's mean over the
+    categories that have it (a checkpoint measured on some categories only)."""
+    import numpy as np
+
+    per = []
+    for category in sorted({r["category"] for r in rows}):
+        sel = [r for r in rows if r["category"] == category]
+        methods = list(dict.fromkeys(r["method"] for r in sel))
+        per += [r for r in bench_keypoints.summarise(sel, methods) if r["category"] == category]
+    out = []
+    for method in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in per if r["method"] == method]
+        out += mine
+        out.append({"category": f"ALL (mean of {len(mine)} categories)", "method": method, "pairs": sum(r["pairs"] for r in mine),
+                    **{k: float(np.mean([r[k] for r in mine])) for k in ("pck5", "pck10", "mean error")},
+                    "pairs with a swap": sum(r["pairs with a swap"] for r in mine)})
+    return out
+
+
+def frame_rows(entries, features, cache) -> list[dict]:
+    """nn (smal) on the quadrupeds' pairs in each candidate frame."""
+    from tritex.eval.probe import keypoint_scores
+
+    names = sorted(n for n, e in entries.items() if e["category"] == "quadrupeds")
+    rows = []
+    for label, frame in frames().items():
+        feats = {n: learned(n, features[n].spectral, "smal", cache, frame) for n in names}
+        for s in names:
+            for t in names:
+                if s != t:
+                    points = nn_points(features[s].spectral, feats[s], features[t].spectral, feats[t], entries[t]["keypoints"])
+                    rows.append(row("quadrupeds", s, t, f"nn (smal, {label})", keypoint_scores(points, entries[s]["keypoints"]), 0.0))
+        print(label, sum(r["pck10"] for r in rows[-len(names) * (len(names) - 1):]) / (len(names) * (len(names) - 1)), flush=True)
+    return rows
+
+
+def main(argv=None):
+    p = benchenv.parser(__doc__, "ulrssm")
+    p.add_argument("--categories", nargs="+", help="only these categories (default: all)")
+    p.add_argument("--fmap-pairs", type=int, default=8, help="pairs per category that also get the whole fmap")
+    p.add_argument("--frames", action="store_true", help="score smal's nn in the eight candidate frames instead")
+    a = p.parse_args(argv)
+    benchenv.set_threads(a.threads)
+
+    from tritex.config.loading import resolve
+    from tritex.eval.probe import keypoint_scores, position_coded
+    from tritex.features import FeatureConfig
+    from tritex.features.store import read_features
+    from tritex.features.ulrssm import checkpoint_for
+    from tritex.geometry.mesh_io import load_mesh
+    from tritex.transfer.correspond import MapSettings, descriptors, fit_map
+    from tritex.transfer.source_asset import SourceAsset
+
+    resolved = resolve({"preset": "cpu"})
+    fcfg = FeatureConfig(backends=resolved["features"]["backend"])
+    work = Path(a.out) / "work" / "keypoints"  # bench_keypoints.py's prepared meshes
+    cache = Path(a.out) / "work" / "ulrssm"
+    entries = {n: e for n, e in bench_keypoints.load_collection().items() if not a.categories or e["category"] in a.categories}
+    if a.quick:
+        first = {}
+        for n, e in sorted(entries.items()):
+            first.setdefault(e["category"], []).append(n)
+        entries = {n: entries[n] for names in first.values() for n in names[:2]}
+    prepared = {n: bench_keypoints.prepare(n, e, work, resolved["simplify"]["faces"], fcfg) for n, e in sorted(entries.items())}
+    features = {n: read_features(files[1]) for n, files in prepared.items()}
+    if a.frames:
+        rows = frame_rows(entries, features, cache)
+        summary = summary_of(rows)
+        md = ["## ULRSSM smal: nn in each candidate frame (quadrupeds)\n\n",
+              reporting.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3}), "\n\n", reporting.machine_markdown(), "\n"]
+        reporting.write_report(a.out, "ulrssm_frames", md, {"ulrssm_frames_pairs": rows}, quick=a.quick, sep="",
+                               stored=[reporting.Table("summary", summary)])
+        return
+
+    earlier = {m: committed(m) for m in ("nn", "fmap")}
+    axiomatic = {n: descriptors(f.features, f.channels, f.spectral) for n, f in features.items()}
+    rows = []
+    for category in sorted({e["category"] for e in entries.values()}):
+        names = sorted(n for n, e in entries.items() if e["category"] == category)
+        checkpoints = ("smal", "dt4d") if category in BOTH else (checkpoint_for(category),)
+        feats = {c: {n: learned(n, features[n].spectral, c, cache) for n in names} for c in checkpoints}
+        probes = {n: SourceAsset(position_coded(load_mesh(prepared[n][0])), features[n], str(prepared[n][1])) for n in names}
+        pairs = [(s, t) for s in names for t in names if s != t]
+        step = max(1, len(pairs) // max(a.fmap_pairs, 1))
+        for index, (s, t) in enumerate(pairs):
+            whole = a.fmap_pairs > 0 and index % step == 0 and index // step < a.fmap_pairs
+            fs, ft, kp = features[s].spectral, features[t].spectral, entries[t]["keypoints"]
+            scored = []
+            start = time.perf_counter()
+            with contextlib.redirect_stderr(io.StringIO()):
+                points = spectral_points(fs, axiomatic[s], ft, axiomatic[t], kp)
+            scored.append(("spectral map (axiomatic)", points, time.perf_counter() - start))
+            for c in checkpoints:
+                start = time.perf_counter()
+                scored.append((f"nn (learned, {c})", nn_points(fs, feats[c][s], ft, feats[c][t], kp), time.perf_counter() - start))
+                start = time.perf_counter()
+                with contextlib.redirect_stderr(io.StringIO()):
+                    points = spectral_points(fs, feats[c][s], ft, feats[c][t], kp)
+                scored.append((f"spectral map (learned, {c})", points, time.perf_counter() - start))
+                if whole:
+                    start = time.perf_counter()
+                    with contextlib.redirect_stderr(io.StringIO()):
+                        dense = fit_map(fs, feats[c][s], ft, feats[c][t], (features[s].vertices, features[s].faces),
+                                        (features[t].vertices, features[t].faces), MapSettings())
+                        points = bench_keypoints.decoded_keypoints("fmap", probes[s], features[t], dense, kp)
+                    scored.append((f"fmap (learned, {c})", points, time.perf_counter() - start))
+            for method, points, seconds in scored:
+                rows.append(row(category, s, t, method, keypoint_scores(points, entries[s]["keypoints"]), seconds))
+            for method in ("nn", "fmap") if whole else ("nn",):
+                if (s, t) in earlier[method]:
+                    rows.append({"category": category, "source": s, "target": t, "method": f"{method} (axiomatic, committed)",
+                                 **earlier[method][s, t], "seconds": None})
+            print(f"{s} -> {t}: " + ", ".join(f"{r['method']} {r['pck10']:.2f}" for r in rows if r["source"] == s and r["target"] == t),
+                  flush=True)
+    summary = summary_of(rows)
+    md = ["## ULRSSM's learned features on the keypoint benchmark\n\n",
+          reporting.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3}),
+          "\n\n### Pairs\n\n", reporting.table(rows, digits={"pck5": 2, "pck10": 2, "mean error": 3, "seconds": 1}),
+          "\n\n", reporting.machine_markdown(), "\n"]
+    values = {"fmap_pairs_per_category": a.fmap_pairs,
+              "overall": {r["method"]: r for r in summary if r["category"].startswith("ALL")}}
+    reporting.write_report(a.out, "ulrssm", md, {"ulrssm_pairs": rows}, values=values, quick=a.quick, sep="",
+                           stored=[reporting.Table("summary", summary), reporting.Table("pairs", rows)])
+
+
+if __name__ == "__main__":
+    main()
