@@ -114,6 +114,27 @@ def test_a_job_stopped_by_sigterm_blames_no_item(tmp_path):
     assert not (tmp_path / "stamps" / "slow.running").exists() and (tmp_path / "stamps" / "a.json").exists()
 
 
+def test_a_stamp_that_cannot_be_written_blames_no_item(tmp_path, monkeypatch):
+    """An error that ends the job from Python (a full disk as the stamp is written) is no kill: the
+    marker goes with it, and the next run tries the item again."""
+    import tritex.runtime.atomic as atomic
+
+    write = atomic.write_json_atomic
+
+    def full_disk(path, record):
+        if str(path).endswith("a.json"):
+            raise atomic.WriteError(path, "no space left on device")
+        return write(path, record)
+
+    _inputs(tmp_path, a=b"mesh a")
+    monkeypatch.setattr(atomic, "write_json_atomic", full_disk)
+    with pytest.raises(OSError, match="a.json: cannot write: no space left on device"):
+        _run(tmp_path, ["a"])
+    assert not (tmp_path / "stamps" / "a.running").exists()
+    monkeypatch.setattr(atomic, "write_json_atomic", write)
+    assert _statuses(_run(tmp_path, ["a"])) == {"a": "done"}
+
+
 def test_an_output_that_is_not_the_stamped_one_is_redone(tmp_path):
     """Defect 5: the stamp records each output's sha256, so a file put in place of a result is replaced."""
     _inputs(tmp_path, a=b"mesh a", b=b"mesh b")

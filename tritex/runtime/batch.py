@@ -174,25 +174,22 @@ def _sigterm_interrupts():
 
 def _run_item(main, item: dict, key: str, stamp: Path, marker: Path, runtime_args) -> dict:
     """Run one item's command, its stamp gone and its running marker in place until it returns; its
-    status (and error). A signal or the out-of-memory killer that ends the process leaves the marker."""
+    status (and error). Only what ends the process (a signal, the out-of-memory killer) leaves the
+    marker: an exception, Interrupted and KeyboardInterrupt included, takes it away."""
     from tritex.runtime.atomic import write_json_atomic
 
     _remove([stamp])
     write_json_atomic(marker, {"key": key})
     try:
         ok, err = _run_command(main, list(item["argv"]) + list(runtime_args))
-    except BaseException:  # stopped from outside (Interrupted, KeyboardInterrupt)
-        _remove([marker])
-        raise
-    digests = _output_digests(item["outputs"]) if ok else None
-    if digests is not None:
-        write_json_atomic(stamp, {"key": key, "outputs": digests})
-        result = {"status": DONE}
-    else:
+        digests = _output_digests(item["outputs"]) if ok else None
+        if digests is not None:
+            write_json_atomic(stamp, {"key": key, "outputs": digests})
+            return {"status": DONE}
         _remove(item["outputs"])
-        result = {"status": FAILED, "error": _last_error(err) if not ok else "no output written"}
-    _remove([marker])
-    return result
+        return {"status": FAILED, "error": _last_error(err) if not ok else "no output written"}
+    finally:
+        _remove([marker])
 
 
 def _item_status(main, item: dict, stamps: Path, version: str, digests: dict, upstream: dict, stage: str, runtime_args) -> dict:
