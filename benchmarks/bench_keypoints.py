@@ -21,14 +21,23 @@ Scores per pair: PCK at 5 % and 10 % of the longest side, mean keypoint error, s
 more than 30 % of the longest side from its partner); means over the pairs of a category, then over the
 categories. The colour fields are evaluated at the keypoints directly (what a bake samples, without the
 texture's 8-bit quantisation; `tests/test_probe.py` decodes a baked GLB too).
+Parts, measured densely: SAMPLES area-weighted points of each target decode the same way, and a pair's
+part score is the share of them whose source point lies on the source's part of the same name as the
+target part they lie on (resources/meshes/parts.yaml, `tritex.eval.parts`), per part and over the target;
+means and the worst pair per category and over every pair. And PCK@10 % by keypoint class
+(KEYPOINT_CLASSES: tail tip, ear or horn, fin, hand, foot, nose or beak, wing tip, head top), over every
+pair's keypoints of that class, for every method. The maps through the category score keypoints only.
 
 Run: .venv/bin/python benchmarks/bench_keypoints.py [--categories fish ...] [--methods fmap nn "nearest point"]
-Writes results/bench/keypoints.md, keypoints_pairs.csv and benchmarks/results/keypoints.json. Prepared meshes
-are cached under the work folder, keyed by a hash of the code that makes them.
+Writes results/bench/keypoints.md, keypoints_pairs.csv, keypoints_parts.csv (every pair, method and part)
+and benchmarks/results/keypoints.json; a run of some --categories writes keypoints_<categories>.* instead,
+so it replaces no full run's figures. Prepared meshes, and each pair's map and decoded points, are cached
+under the work folder, keyed by a hash of the code that makes them (read once a run).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -43,6 +52,11 @@ from tritex.runtime.atomic import write_bytes_atomic  # noqa: E402
 METHODS = ("fmap", "spectral map", "nn", "nearest point", "nn aligned")
 DEFAULT_METHODS = METHODS[:4]
 GOALS = {"pck10": 0.9}
+SAMPLES = 4000  # area-weighted points of each target whose decoded source points the part scores count
+PARTS_FILE = benchenv.MESHES / "parts.yaml"
+# Each keypoint's class for the table by class: the first word of its name.
+KEYPOINT_CLASSES = {"tail": "tail tip", "ear": "ear or horn", "fin": "fin", "dorsal": "fin", "ventral": "fin", "hand": "hand",
+                    "foot": "foot", "nose": "nose or beak", "beak": "nose or beak", "wing": "wing tip", "head": "head top"}
 PAIR_MODULES = caches.PREPARE_MODULES + ["tritex.transfer.apply", "tritex.transfer.correspond", "tritex.transfer.register", "tritex.transfer.pieces",
                                          "tritex.eval.probe"]
 
@@ -72,12 +86,18 @@ def decoded_keypoints(method: str, source, target_features, dense, keypoints: di
     """Each target keypoint's decoded source point under `method` (the source is position-coded)."""
     import numpy as np
 
+    names = sorted(keypoints)
+    return dict(zip(names, decoded_points(method, source, target_features, dense, np.array([keypoints[n] for n in names], np.float64))))
+
+
+def decoded_points(method: str, source, target_features, dense, points):
+    """The source point each of the target's `points` (its normalized frame) decodes to under `method`."""
+    import numpy as np
+
     from tritex.features.spectral import locate
     from tritex.eval.probe import decoded
     from tritex.transfer.apply import target_field
 
-    names = sorted(keypoints)
-    points = np.array([keypoints[n] for n in names], np.float64)
     if method == "spectral map":  # step 1 of the map alone: the functional map's precise images, no registration
         target = target_features.spectral
         face, bary = locate(target.vertices, target.faces, points)
@@ -88,7 +108,7 @@ def decoded_keypoints(method: str, source, target_features, dense, keypoints: di
     else:
         align = "auto" if method == "nn aligned" else "none"
         found = decoded(target_field(None, target_features, method.split()[0], "none", source, align, dense)(points))
-    return dict(zip(names, found))
+    return found
 
 
 def main(argv=None):
@@ -118,15 +138,18 @@ def main(argv=None):
     probes = {n: SourceAsset(position_coded(load_mesh(files[0])), read_features(files[1]), str(files[1]))
               for n, files in prepared.items()}
 
-    rows, seconds, found, residual = [], {m: 0.0 for m in ("map", *a.methods)}, {}, {}
+    rows, seconds, found, residual, folders = [], {m: 0.0 for m in ("map", *a.methods)}, {}, {}, {}
     for s in sorted(entries):
         for t in sorted(entries):
             if s == t or entries[s]["category"] != entries[t]["category"]:
                 continue
             cached = pair_folder(work, s, t, entries, a.methods)
             pair = json.loads((cached / "rows.json").read_text()) if (cached / "rows.json").exists() else None
+            if pair is not None and not (cached / "samples.npz").exists():
+                pair = None
             if pair is None or "found" not in pair or not (cached / "map.h5").exists():  # else resumed where a run stopped
                 pair = score_pair(s, t, entries, probes, a.methods, cached, pair)
+            folders[s, t] = cached
             rows += [{**r, "via": r.get("via", "")} for r in pair["rows"]]
             for key, value in pair["seconds"].items():
                 seconds[key] += value
@@ -135,34 +158,60 @@ def main(argv=None):
     routed, oracle = composed_rows(entries, probes, work, found, residual, a.methods, lambda s, t: rows_of(rows, s, t))
     rows += routed
     methods = [*a.methods, *([COMPOSED] if routed else [])]
-    summary = summarise(rows, methods)
-    # the report rounds; the results file keeps both tables at four significant digits
+    per_part = add_part_scores(rows, entries, probes, folders)
+    summary, parts, shares, classes = summarise(rows, methods), summarise_parts(rows, a.methods), part_shares(per_part, a.methods), by_class(rows, methods)
+    shown = [{k: v for k, v in r.items() if k != "errors"} for r in rows]
+    # the report rounds; the results file keeps the tables at four significant digits
     md = ["## Cross-instance keypoints\n\n", reporting.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3}),
-          "\n\n### Pairs\n\n", reporting.table(rows, digits={"pck5": 2, "pck10": 2, "mean error": 3, "torn": 3, "residual": 4}),
+          "\n\n### Parts: the share of each target on the source's part of the same name\n\n",
+          reporting.table(parts, digits={"mean": 3, "min pair": 3}), "\n\n### Per part\n\n", reporting.table(shares, digits=dict.fromkeys(a.methods, 3)),
+          "\n\n### PCK@10 % by keypoint class\n\n", reporting.table(classes, digits=dict.fromkeys(methods, 2)),
+          "\n\n### Pairs\n\n", reporting.table(shown, digits={"pck5": 2, "pck10": 2, "mean error": 3, "torn": 3, "residual": 4, "parts": 3}),
           "\n\n", reporting.machine_markdown(), "\n"]
-    values = {"oracle_path_pck10": oracle, "seconds": seconds, "pairs": len(rows) // max(len(methods), 1),
-              "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"}}
-    reporting.write_report(a.out, "keypoints", md, {"keypoints_pairs": rows}, values=values, quick=a.quick, sep="",
-                           stored=[reporting.Table("summary", summary), reporting.Table("pairs", rows)])
+    values = {"oracle_path_pck10": oracle, "seconds": seconds, "pairs": len(rows) // max(len(methods), 1), "samples": SAMPLES,
+              "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"},
+              "parts": {r["method"]: {"mean": r["mean"], "min pair": r["min pair"]} for r in parts if r["category"].startswith("ALL")}}
+    name = "keypoints" if not a.categories else "keypoints_" + "_".join(sorted(set(a.categories)))
+    reporting.write_report(a.out, name, md, {"pairs": shown, "parts": per_part}, values=values, quick=a.quick, sep="",
+                           stored=[reporting.Table("summary", summary), reporting.Table("parts", parts), reporting.Table("part_shares", shares),
+                                   reporting.Table("classes", classes), reporting.Table("pairs", shown)])
 
 
 def pair_folder(work: Path, s: str, t: str, entries: dict, methods) -> Path:
-    """Where one pair's rows and map are cached, keyed by the code that makes them."""
-    return work / "pairs" / caches.cache_key({"source": s, "target": t, "methods": list(methods),
-                                              "entries": [entries[s], entries[t]]}, PAIR_MODULES)
+    """Where one pair's rows, map and decoded samples are cached, keyed by the code that makes them (read once a
+    run: code edited while it runs does not move the pairs it has written)."""
+    return work / "pairs" / caches.cache_key({"source": s, "target": t, "methods": list(methods), "samples": SAMPLES,
+                                              "entries": [entries[s], entries[t]], "code": _pair_code()}, [])
+
+
+@functools.lru_cache(maxsize=1)
+def _pair_code() -> str:
+    return caches.cache_key({}, PAIR_MODULES)
+
+
+def _npz_key(method: str) -> str:
+    return method.replace(" ", "_")
 
 
 def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Path, earlier: dict | None) -> dict:
     """One pair's map (saved as map.h5 beside its rows, for the maps through the category), every method's
-    scores (kept from `earlier`, a run that saved no map), and fmap's decoded keypoints."""
+    scores (kept from `earlier`, a run that saved no map), fmap's decoded keypoints, and the source points the
+    target's SAMPLES area-weighted points decode to under every method (samples.npz, for the part scores)."""
     import contextlib
     import io
 
-    from tritex.transfer.correspond import write_map
+    import numpy as np
+
+    from tritex.eval.parts import area_samples
     from tritex.eval.probe import keypoint_scores
+    from tritex.transfer.correspond import write_map
     from tritex.transfer.fmap_field import correspondence
 
     pair_rows, pair_seconds = [], {}
+    samples, sample_faces = area_samples(probes[t].mesh.vertices, probes[t].mesh.faces, SAMPLES)
+    decoded_samples = {"faces": sample_faces}
+    names = sorted(entries[t]["keypoints"])
+    keypoints = np.array([entries[t]["keypoints"][n] for n in names], np.float64)
     start = time.perf_counter()
     with contextlib.redirect_stderr(io.StringIO()):  # each fallback's warning; the scores say enough
         dense = correspondence(probes[s].features, probes[t].features, probes[s].path, probes[t].path)
@@ -170,9 +219,10 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
     decoded_fmap = None
     for method in (["fmap"] if earlier is not None else methods):  # a resumed pair needs only fmap's points
         start = time.perf_counter()
-        with contextlib.redirect_stderr(io.StringIO()):
-            points = decoded_keypoints(method, probes[s], probes[t].features, dense, entries[t]["keypoints"])
+        with contextlib.redirect_stderr(io.StringIO()):  # the keypoints and the samples through one field
+            both = decoded_points(method, probes[s], probes[t].features, dense, np.concatenate([keypoints, samples]))
         pair_seconds[method] = time.perf_counter() - start
+        points, decoded_samples[_npz_key(method)] = dict(zip(names, both[:len(names)])), both[len(names):]
         decoded_fmap = points if method == "fmap" else decoded_fmap
         score = keypoint_scores(points, entries[s]["keypoints"])
         pair_rows.append(score_row(entries[s]["category"], s, t, method, score, dense.start, dense.torn, dense.residual))
@@ -185,15 +235,21 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
         pair_rows, pair_seconds = earlier["rows"], earlier["seconds"]
     cached.mkdir(parents=True, exist_ok=True)
     write_map(cached / "map.h5", dense)
+    if earlier is None:
+        buffer = io.BytesIO()
+        np.savez(buffer, **decoded_samples)
+        write_bytes_atomic(cached / "samples.npz", buffer.getvalue())
     pair = {"rows": pair_rows, "seconds": pair_seconds, "found": {k: [float(x) for x in v] for k, v in decoded_fmap.items()}}
     write_bytes_atomic(cached / "rows.json", json.dumps(pair).encode())
     return pair
 
 
 def score_row(category, s, t, method, score, start, torn, residual, via="") -> dict:
+    """A pair's row; "parts" and "worst part" are filled in by `add_part_scores`, "errors" (each keypoint's) is not shown."""
     return {"category": category, "source": s, "target": t, "method": method, "keypoints": score["keypoints"],
-            "pck5": score["pck5"], "pck10": score["pck10"], "mean error": score["mean_error"], "swaps": len(score["swaps"]),
-            "swapped": " ".join(score["swaps"]), "start": start, "torn": torn, "residual": residual, "via": via}
+            "pck5": score["pck5"], "pck10": score["pck10"], "mean error": score["mean_error"],
+            "swaps": len(score["swaps"]), "swapped": " ".join(score["swaps"]), "start": start, "torn": torn, "residual": residual,
+            "via": via, "parts": None, "worst part": "", "errors": score["errors"]}
 
 
 def rows_of(rows: list[dict], s: str, t: str) -> dict:
@@ -273,6 +329,75 @@ def summarise(rows: list[dict], methods) -> list[dict]:
                     **{k: float(np.mean([r[k] for r in per])) for k in ("pck5", "pck10", "mean error")},
                     "pairs with a swap": sum(r["pairs with a swap"] for r in per)})
     return out
+
+
+def add_part_scores(rows: list[dict], entries: dict, probes: dict, folders: dict) -> list[dict]:
+    """Each pair and method's part score (`tritex.eval.parts.part_agreement` over the target's decoded samples)
+    into its row ("parts": the share on the matching part; "worst part"); returns one row per pair, method and part."""
+    import numpy as np
+
+    from tritex.eval.parts import mesh_labels, part_agreement, parts_at
+
+    labels = {}
+    for n in sorted({n for pair in folders for n in pair}):
+        index, names = mesh_labels(PARTS_FILE, n, entries[n]["category"], probes[n].mesh.vertices, probes[n].mesh.faces)
+        labels[n] = np.asarray(names)[index]
+    out = []
+    for r in rows:
+        folder = folders.get((r["source"], r["target"]))
+        with np.load(folder / "samples.npz") as z:
+            if _npz_key(r["method"]) not in z:
+                continue
+            target_parts, decoded = labels[r["target"]][z["faces"]], z[_npz_key(r["method"])]
+        source = probes[r["source"]].mesh
+        agreement = part_agreement(target_parts, parts_at(source.vertices, source.faces, labels[r["source"]], decoded))
+        worst = min(agreement["parts"], key=agreement["parts"].get)
+        r["parts"], r["worst part"] = agreement["share"], f"{worst} {agreement['parts'][worst]:.2f}"
+        out += [{"category": r["category"], "source": r["source"], "target": r["target"], "method": r["method"], "part": part,
+                 "share": share} for part, share in agreement["parts"].items()]
+    return out
+
+
+def summarise_parts(rows: list[dict], methods, floor: float = 0.8) -> list[dict]:
+    """Per category and method: the mean over pairs of the share on the matching part, the worst pair, and the
+    pairs under `floor`; then the same over every pair."""
+    import numpy as np
+
+    out = []
+    categories = sorted({r["category"] for r in rows})
+    for method in methods:
+        for c in [*categories, None]:
+            sel = [r for r in rows if r["method"] == method and r["parts"] is not None and c in (None, r["category"])]
+            if not sel:
+                continue
+            worst = min(sel, key=lambda r: r["parts"])
+            out.append({"category": c or "ALL (mean over pairs)", "method": method, "pairs": len(sel),
+                        "mean": float(np.mean([r["parts"] for r in sel])), "min pair": worst["parts"],
+                        "worst pair": f"{worst['source']} -> {worst['target']}", f"pairs under {floor}": sum(r["parts"] < floor for r in sel)})
+    return out
+
+
+def part_shares(per_part: list[dict], methods) -> list[dict]:
+    """Per category and part: each method's mean share over the pairs of the part's targets landing on it."""
+    import numpy as np
+
+    keys = sorted({(r["category"], r["part"]) for r in per_part})
+    return [{"category": c, "part": part, **{m: float(np.mean([r["share"] for r in per_part if r["method"] == m and
+                                                              r["category"] == c and r["part"] == part] or [np.nan]))
+                                            for m in methods}} for c, part in keys]
+
+
+def by_class(rows: list[dict], methods) -> list[dict]:
+    """PCK@10 % per keypoint class (`KEYPOINT_CLASSES`) and method, over every pair's keypoints of that class."""
+    import numpy as np
+
+    errors: dict[str, dict[str, list]] = {}
+    for r in rows:
+        for name, error in r["errors"].items():
+            errors.setdefault(KEYPOINT_CLASSES[name.split("_")[0]], {}).setdefault(r["method"], []).append(error)
+    order = list(dict.fromkeys(KEYPOINT_CLASSES.values()))
+    return [{"class": c, "keypoints": len(errors[c][methods[0]]),
+             **{m: float(np.mean(np.asarray(errors[c].get(m, [np.nan])) < 0.10)) for m in methods}} for c in order if c in errors]
 
 
 if __name__ == "__main__":

@@ -138,38 +138,50 @@ def collection() -> dict[str, dict]:
     return out
 
 
+VIEWS = [("side, front to the right", (Z, Y), X), ("front", (X, Y), Z), ("top, front up", (X, Z), Y)]
+
+
+def draw_view(ax, mesh, view: tuple, face_colours=None) -> None:
+    """One view of `mesh` on `ax`: faces drawn far to near from the +depth side, shaded by their normal,
+    each face in its colour of `face_colours` (N, 3) or grey."""
+    from matplotlib.collections import PolyCollection
+
+    _, (h, w), depth = view
+    tri = mesh.vertices[mesh.faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    order = np.argsort(tri[:, :, depth].mean(axis=1))
+    shade = (0.35 + 0.6 * np.abs(normal[order, depth]))[:, None]
+    base = np.ones((len(tri), 3)) if face_colours is None else np.asarray(face_colours, np.float64)
+    colours = np.clip(base[order] * (shade if face_colours is None else 0.45 + 0.55 * shade), 0, 1)
+    ax.add_collection(PolyCollection(tri[order][:, :, [h, w]], facecolors=colours, edgecolors="none"))
+    ax.set_xlim(-0.55, 0.55)
+    ax.set_ylim(-0.55, 0.55)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
 def picture(category: str, entries: dict[str, dict], out: Path) -> None:
     """Each mesh from the side (+X), the front (+Z) and above (+Y), shaded faces in depth order, keypoints marked."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.collections import PolyCollection
 
-    views = [("side, front to the right", (Z, Y), X), ("front", (X, Y), Z), ("top, front up", (X, Z), Y)]
     names = sorted(entries)
     fig, axes = plt.subplots(len(names), 3, figsize=(10, 3.1 * len(names)))
     colours = plt.get_cmap("tab10")
     for row, name in enumerate(names):
         mesh, keypoints = entries[name]["mesh"], entries[name]["keypoints"]
-        tri = mesh.vertices[mesh.faces]
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-        for col, (title, (h, w), depth) in enumerate(views):
+        for col, view in enumerate(VIEWS):
+            title, (h, w), _ = view
             ax = axes[row, col]
-            order = np.argsort(tri[:, :, depth].mean(axis=1))  # far faces first, from the +depth side
-            shade = 0.35 + 0.6 * np.abs(normal[order, depth])
-            polys = tri[order][:, :, [h, w]]
-            ax.add_collection(PolyCollection(polys, facecolors=np.repeat(shade[:, None], 3, axis=1), edgecolors="none"))
+            draw_view(ax, mesh, view)
             for k, (kname, p) in enumerate(sorted(keypoints.items())):
                 ax.plot(p[h], p[w], "o", ms=5, color=colours(k % 10), markeredgecolor="k")
                 if col == 0 or "left" in kname or "right" in kname:
                     ax.annotate(kname, (p[h], p[w]), fontsize=6, xytext=(3, 3), textcoords="offset points")
-            ax.set_xlim(-0.55, 0.55)
-            ax.set_ylim(-0.55, 0.55)
-            ax.set_aspect("equal")
-            ax.set_xticks([])
-            ax.set_yticks([])
             ax.set_title(f"{name}: {title}" if col == 0 else title, fontsize=7)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
