@@ -8,7 +8,7 @@ blub:  # fish
   fin_right: [x < -0.17, z < 0.14, y < 0]
   fin_dorsal: [y > 0.21]
   body: []
-bob_duck:  # birds
+bob_duck:  # birds; a rubber duck: its sides stand for the wings, as its wing keypoints do
   head: [y > 0.0, z > 0]
   tail: [z < -0.38]
   wing_left: [x > 0.25]
@@ -86,13 +86,13 @@ quaternius_fish1:  # fish
   fin_right: [x < -0.05, z > 0.1, z < 0.25]
   fin_dorsal: [y > 0.11]
   body: []
-quaternius_fish2:  # fish
+quaternius_fish2:  # fish; the tail is the caudal fin between the long dorsal and anal fins
   tail: [z < -0.33, y > -0.18, y < 0.18]
   fin_left: [x > 0.05, z > 0.0, z < 0.15]
   fin_right: [x < -0.05, z > 0.0, z < 0.15]
   fin_dorsal: [y > 0.22]
   body: []
-quaternius_fish3:  # fish
+quaternius_fish3:  # fish; no side fins of its own: the patch around its fin keypoints stands for them
   tail: [z < -0.29]
   fin_left: [x > 0.05, z > 0.28]
   fin_right: [x < -0.05, z > 0.28]
