@@ -23,6 +23,9 @@ imports, and the process's peak RSS), and must be refused (exit 2, no output wri
     (before: 1.5 GB; the other file read as features).
   - "50,000 loose triangles under fmap": `tritex run` refuses the target before preparing it
     (before: 156 s, then an error naming no file).
+Round 3 (issue 31), table `round3`: each case must leave the files it names untouched (a link's
+target outside the run folder, the input, a user's JSON, a .gltf's buffer) and be refused, or, for a
+chunk, redo or fail exactly the item that was replaced or killed its process and keep the other.
 For comparison, the same box shown by --within nodes (960k faces at 80,000, under the caps) is
 loaded and written as the normalized GLB. Expected time: about 2 minutes in all (the zip bomb
 takes half a minute to write).
@@ -264,6 +267,197 @@ def size_kb(src: Path) -> float:
     return sum(f.stat().st_size for f in src.parent.iterdir() if f.is_file()) / 1024
 
 
+# Round 3 (issue 31): files in the way of a write, paths Snakemake would misread, JSON side files of the
+# wrong shape, and chunk items that died or were replaced. Each case: (make its files in a folder) ->
+# (module, argv, the files outside the command's outputs that must not change, what must hold after).
+VICTIM = b"a file of the user's, outside the run's folder\n"
+
+
+def victim(folder: Path) -> Path:
+    path = folder / "victim.txt"
+    path.write_bytes(VICTIM)
+    return path
+
+
+def forged_result(folder: Path, box: Path) -> Path:
+    """The box stamped as a transfer's result (what a user could put in place of one)."""
+    from tritex.geometry.provenance import make_record, stamped
+
+    path = folder / "result.glb"
+    path.write_bytes(stamped(box.read_bytes(), make_record("transfer", "box", {}, method="nn")))
+    return path
+
+
+def chunk_items(folder: Path, box: Path, count: int = 2) -> list[dict]:
+    """`count` normalize items of a chunk, each on its own copy of the box."""
+    items = []
+    for k in range(count):
+        mesh = folder / f"t{k}.glb"
+        mesh.write_bytes(box.read_bytes())
+        out = folder / "results" / "normalized"
+        items.append({"name": f"t{k}", "target": f"t{k}", "inputs": [str(mesh)],
+                      "outputs": [str(out / f"t{k}.glb"), str(out / f"t{k}.json")],
+                      "argv": ["normalize", str(mesh), str(out / f"t{k}.glb"), "--transform", str(out / f"t{k}.json")]})
+    return items
+
+
+def batch_argv(folder: Path, items: list[dict]) -> list:
+    return ["batch", "normalize", folder / "results" / "manifest.json", "--items", json.dumps(items),
+            "--stamps", folder / "results" / "stamps", "--code-version", "bench"]
+
+
+def manifest_statuses(folder: Path) -> dict:
+    return {i["name"]: i["status"] for i in json.loads((folder / "results" / "manifest.json").read_text())["items"]}
+
+
+def chunk_killed(folder: Path, box: Path):
+    """A chunk restarted after its first item killed the process (the running marker that run left)."""
+    from tritex.cli import main
+    from tritex.runtime.batch import item_key, run_chunk
+
+    items = chunk_items(folder, box)
+    run_chunk(main, "normalize", items, folder / "results" / "first.json", folder / "results" / "stamps", "bench")
+    first = items[0]
+    for path in first["outputs"] + [str(folder / "results" / "stamps" / "t0.json")]:
+        Path(path).unlink()
+    (folder / "results" / "stamps" / "t0.running").write_text(json.dumps({"key": item_key(first, "bench", {})}))
+    expect = lambda: manifest_statuses(folder) == {"t0": "failed", "t1": "kept"}  # noqa: E731
+    return "tritex.cli", batch_argv(folder, items), [], expect, "t0 failed as a kill, t1 kept"
+
+
+def chunk_foreign(folder: Path, box: Path):
+    """A chunk rerun after a forged 12-face result was put in place of its first item's output."""
+    from tritex.cli import main
+    from tritex.runtime.batch import run_chunk
+
+    items = chunk_items(folder, box)
+    run_chunk(main, "normalize", items, folder / "results" / "first.json", folder / "results" / "stamps", "bench")
+    made = Path(items[0]["outputs"][0])
+    forged = forged_result(folder, box).read_bytes()
+    made.write_bytes(forged)
+    expect = lambda: manifest_statuses(folder) == {"t0": "done", "t1": "kept"} and made.read_bytes() != forged  # noqa: E731
+    return "tritex.cli", batch_argv(folder, items), [], expect, "t0 redone, t1 kept"
+
+
+def linked(folder: Path, at: Path) -> Path:
+    """A symbolic link at `at` to a victim file outside its run folder."""
+    target = victim(folder)
+    at.parent.mkdir(parents=True, exist_ok=True)
+    at.symlink_to(target)
+    return target
+
+
+def run_argv(box: Path, target: Path, out: Path) -> list:
+    return ["run", "--source", box, "--target", target, "--out", out, "--method", "nn"]
+
+
+def round3_cases(box: Path) -> dict:
+    """name -> a function of (its folder) returning (module, argv, the files that must not change, a check of what the
+    command made (None: it must refuse), and what is expected: words of the refusal, or what the check says)."""
+
+    def lock_link(d):
+        return "tritex.cli", run_argv(box, box, d / "out"), [linked(d, d / "out" / ".tritex-run.lock")], None, "symbolic link"
+
+    def log_link(d):
+        return ("tritex.cli", run_argv(box, box, d / "out"), [linked(d, d / "out" / "results" / "logs" / "tritex-run.log")],
+                None, "symbolic link")
+
+    def onto_input(d):
+        src = d / "in.glb"
+        src.write_bytes(box.read_bytes())
+        return "tritex.cli", ["normalize", src, src, "--transform", d / "t.json"], [src], None, "never replaces a file it reads"
+
+    def transform_onto_input(d):
+        src = d / "in.glb"
+        src.write_bytes(box.read_bytes())
+        return "tritex.cli", ["normalize", src, d / "out.glb", "--transform", src], [src], None, "never replaces a file it reads"
+
+    def foreign_json(d):
+        src, notes = d / "in.glb", d / "notes.json"
+        src.write_bytes(box.read_bytes())
+        notes.write_text('{"my": "notes"}\n')
+        return "tritex.cli", ["normalize", src, d / "notes.glb"], [src, notes], None, "not a normalization transform"
+
+    def buffer_json(d):
+        import trimesh
+
+        mesh = trimesh.load(box, force="mesh")
+        files = mesh.export(file_type="gltf")
+        header = json.loads(files["model.gltf"])
+        for name, data in files.items():
+            (d / name).write_bytes(data)
+        (d / header["buffers"][0]["uri"]).rename(d / "buf.json")
+        header["buffers"][0]["uri"] = "buf.json"
+        (d / "in.gltf").write_text(json.dumps(header))
+        return "tritex.cli", ["normalize", d / "in.gltf", d / "buf.glb"], [d / "buf.json"], None, "a file the input"
+
+    def braces_target(d):
+        target = d / "fish{1}.glb"
+        target.write_bytes(box.read_bytes())
+        return "tritex.cli", run_argv(box, target, d / "out"), [target], None, "holds '{' or '}'"
+
+    def braces_config(d):
+        (d / "meshes").mkdir()
+        (d / "meshes" / "{asset}.glb").write_bytes(box.read_bytes())
+        cfg = d / "config.yaml"
+        cfg.write_text(f"categories:\n  c:\n    sources:\n      s: {box}\n    targets:\n      t1: 'meshes/{{asset}}.glb'\n")
+        return ("snakemake.cli", ["--snakefile", benchenv.REPO / "Snakefile", "--directory", d, "--configfile", cfg, "-n",
+                                  "--cores", "1"], [], None, "holds '{' or '}'")
+
+    def frame(text):
+        def case(d):
+            (d / "frame.json").write_text(text)
+            return ("tritex.cli", ["evaluate-pair", box, forged_result(d, box), d / "pair.json", "--frame", d / "frame.json",
+                                   "--label", "c", "box", "t", "nn", "--size", "32"], [], None, "cannot read transform")
+        return case
+
+    return {
+        "symlink at DIR/.tritex-run.lock (tritex run)": lock_link,
+        "symlink at DIR/results/logs/tritex-run.log (tritex run)": log_link,
+        "normalize in.glb in.glb": onto_input,
+        "normalize --transform in.glb": transform_onto_input,
+        "normalize's implicit JSON onto a user's notes.json": foreign_json,
+        "normalize into buf.glb of a .gltf whose buffer is buf.json": buffer_json,
+        "tritex run --target 'fish{1}.glb'": braces_target,
+        "config path meshes/{asset}.glb, snakemake -n": braces_config,
+        "--frame holding a JSON list (evaluate-pair)": frame("[1, 2, 3]"),
+        "--frame nested 100,000 deep": frame("[" * 100_000 + "]" * 100_000),
+        "--frame holding a 5,000-digit number": frame('{"to_normalized": ' + "7" * 5000 + "}"),
+        "chunk restarted after an item killed its process": lambda d: chunk_killed(d, box),
+        "chunk rerun with a forged result in place of an output": lambda d: chunk_foreign(d, box),
+    }
+
+
+def fingerprint(paths) -> list:
+    return [(p.read_bytes(), p.stat().st_mtime_ns) for p in paths]
+
+
+def round3_rows(folder: Path, threads: int) -> list[dict]:
+    """Each round-3 case, run as its command in a fresh interpreter: time, peak memory, and that it held."""
+    box = many_instances(folder, 1, "box3.glb")
+    rows = []
+    for i, (name, make) in enumerate(round3_cases(box).items()):
+        case = folder / f"round3_{i}"
+        case.mkdir()
+        module, argv, guarded, check, expected = make(case)
+        before = fingerprint(guarded)
+        m = measurement.measure_command(module, argv, threads=threads, cwd=case, check=False)
+        output = m["stdout"] + m["stderr"]
+        refused = m["rc"] in (1, 2) and expected in output
+        held = fingerprint(guarded) == before and (refused if check is None else m["rc"] == 0 and check())
+        if not held:
+            sys.exit(f"{name}: expected {expected} with {[str(p) for p in guarded]} untouched, got exit {m['rc']}:\n{output[-2000:]}")
+        output = output.replace(f"{case}/", "DIR/").replace(str(box), "box.glb")
+        lines = output.splitlines()
+        error = next((line.split(": error: ", 1)[-1] for line in lines if ": error: " in line), None)
+        error = error or next((line for line in lines if line.startswith("config.yaml: ")), lines[-1] if lines else "")
+        outcome = expected if check else "refused: " + error
+        rows.append({"case": name, "seconds": m["seconds"], "peak_rss_mb": m["peak_rss_mb"],
+                     "goal": "met" if m["seconds"] < 5 and m["peak_rss_mb"] < 500 else "missed",
+                     "outcome": outcome if len(outcome) <= 110 else outcome[:110].rsplit(" ", 1)[0] + " ..."})
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--instances", type=int, default=100_000)
@@ -294,7 +488,8 @@ def main() -> None:
             rows.append({"file": f"{a.within:,} instances of a 12-face box (under the caps)", "size_kb": src.stat().st_size / 1024,
                          "seconds": m["seconds"], "peak_rss_mb": m["peak_rss_mb"], "goal": "",
                          "outcome": f"loaded, {(folder / 'out.glb').stat().st_size / 2**20:.0f} MB GLB written"})
-    reporting.print_report("hostile", [reporting.Table("files", rows)])
+        round3 = round3_rows(folder, a.threads)
+    reporting.print_report("hostile", [reporting.Table("files", rows), reporting.Table("round3", round3)])
 
 
 if __name__ == "__main__":

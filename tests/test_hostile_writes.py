@@ -292,6 +292,23 @@ def test_a_job_log_that_is_a_link_is_not_written_through(tmp_path, outside):
     assert not log.is_symlink() and "normalized" in log.read_text()
 
 
+def test_a_plain_snakemake_run_refuses_a_link_in_place_of_a_folder_below_results(tmp_path, outside):
+    """The jobs write their logs into results/logs/<rule>/ by name: a linked folder there is refused before any job."""
+    shutil.copy(CLOWNFISH, tmp_path / "clownfish.glb")
+    shutil.copy(SHARK, tmp_path / "shark.glb")
+    config = {"preset": "cpu", "categories": {"fish": {"sources": {"clownfish": "clownfish.glb"}, "targets": {"shark": "shark.glb"}}}}
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
+    (tmp_path / "results" / "logs").mkdir(parents=True)
+    (tmp_path / "results" / "logs" / "normalize").symlink_to(outside)
+    before = snapshot(outside)
+    proc = run_snakemake(tmp_path, "--cores", "1", "results/normalized/shark.glb", check=False, timeout=300)
+    assert proc.returncode != 0
+    assert (f"{Path('results/logs/normalize')}: cannot write: it is a symbolic link in place of a folder tritex writes into; "
+            "remove it") in proc.stderr + proc.stdout
+    assert snapshot(outside) == before and sorted(outside.iterdir()) == [outside / "secret.txt"]
+    assert not (tmp_path / "results" / "normalized").exists()
+
+
 # ---------------------------------------------------------------------------------------------
 # normalize never replaces a file it reads, nor a JSON it did not write
 

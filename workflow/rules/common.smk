@@ -1,6 +1,7 @@
 # Config validation, the asset table and the target lists. Runs at DAG build time, in every job too:
 # keep it cheap (no mesh I/O here) and free of heavy imports.
 import json
+import os
 import re
 import shlex
 import sys
@@ -26,6 +27,20 @@ one_pending_timer(JobScheduler)
 # the job, and noclobber makes bash create the log exclusively, so a link put at its name meanwhile is
 # refused, never written through. The rest is Snakemake's own prefix for bash.
 shell.prefix("set -euo pipefail; set -o noclobber; ")
+
+
+onstart:
+    # Jobs and Snakemake write below results/ by name, with no check of their own: a link in place of a
+    # folder there would send every file written into it elsewhere. results/ itself may be a link (a scratch disk).
+    from tritex.runtime.atomic import check_real_folders
+    from tritex.runtime.errors import WriteError
+
+    try:
+        for _entry in os.scandir("results") if os.path.isdir("results") else ():
+            if _entry.is_dir():
+                check_real_folders(_entry.path)
+    except WriteError as exc:
+        raise WorkflowError(str(exc)) from None
 
 try:
     for _path in workflow.configfiles:
