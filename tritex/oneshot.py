@@ -162,7 +162,6 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
             raise MeshError(p, "file not found")
     out_dir = Path(os.path.abspath(out_dir))
     check_no_braces(out_dir, "--out")  # Snakemake's --directory: 'o{1}' fails in a regular expression
-    check_no_braces(out_dir, "--out")  # Snakemake's --directory: 'o{1}' fails in a regular expression
     if not SNAKEFILE.is_file():
         raise ConfigError(f"{SNAKEFILE}: the workflow is not next to the package; run tritex from its repository checkout")
     config = oneshot_config(source, targets, method, preset)
