@@ -119,8 +119,8 @@ def normalize_file(
 ) -> NormalizeResult:
     """Normalize `src` into `out_glb` and its transform `out_json`, neither replacing a file it reads
     nor a JSON it did not write (`check_normalize_outputs`)."""
+    check_normalize_outputs(src, out_glb, out_json)  # before the work: a refusal costs no load
     result = normalize(src, rotation_deg, require_appearance, limits)
-    check_normalize_outputs(src, out_glb, out_json)
     record = transform_record(result.transform, source=os.fsdecode(src), rotation_deg=list(map(float, rotation_deg)))
     settings = {"rotation_deg": record["rotation_deg"], "require_appearance": require_appearance,
                 "limits": dataclasses.asdict(limits or Limits())}
