@@ -30,8 +30,8 @@ pair's keypoints of that class, for every method. The maps through the category 
 
 Run: .venv/bin/python benchmarks/bench_keypoints.py [--categories fish ...] [--methods fmap nn "nearest point"]
 Writes results/bench/keypoints.md, keypoints_pairs.csv, keypoints_parts.csv (every pair, method and part)
-and benchmarks/results/keypoints.json; a run of some --categories writes keypoints_<categories>.* instead,
-so it replaces no full run's figures. Prepared meshes, and each pair's map and decoded points, are cached
+and benchmarks/results/keypoints.json; a run of some --categories writes keypoints_<categories>.*, its results
+file under the output folder's results/ as --quick does, so it replaces no full run's figures. Prepared meshes, and each pair's map and decoded points, are cached
 under the work folder, keyed by a hash of the code that makes them (read once a run).
 """
 
@@ -144,15 +144,16 @@ def main(argv=None):
             if s == t or entries[s]["category"] != entries[t]["category"]:
                 continue
             cached = pair_folder(work, s, t, entries, a.methods)
-            pair = json.loads((cached / "rows.json").read_text()) if (cached / "rows.json").exists() else None
-            if pair is not None and not (cached / "samples.npz").exists():
-                pair = None
-            if pair is None or "found" not in pair or not (cached / "map.h5").exists():  # else resumed where a run stopped
-                pair = score_pair(s, t, entries, probes, a.methods, cached, pair)
+            complete = all((cached / f).exists() for f in ("rows.json", "map.h5", "samples.npz"))
+            pair = json.loads((cached / "rows.json").read_text()) if complete else None
+            missing = [m for m in a.methods if pair is None or m not in {r["method"] for r in pair["rows"]}]
+            if missing:  # a new pair, or one cached by a run of other methods: its map is reused
+                pair = score_pair(s, t, entries, probes, missing, cached, pair)
+            pair = dict(pair, rows=[r for m in a.methods for r in pair["rows"] if r["method"] == m])
             folders[s, t] = cached
             rows += [{**r, "via": r.get("via", "")} for r in pair["rows"]]
-            for key, value in pair["seconds"].items():
-                seconds[key] += value
+            for key in seconds:  # the map's time where a run of other methods made it
+                seconds[key] += pair["seconds"].get(key, 0.0)
             found[s, t], residual[s, t] = pair["found"], pair["rows"][0]["residual"]
 
     routed, oracle = composed_rows(entries, probes, work, found, residual, a.methods, lambda s, t: rows_of(rows, s, t))
@@ -172,15 +173,16 @@ def main(argv=None):
               "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"},
               "parts": {r["method"]: {"mean": r["mean"], "min pair": r["min pair"]} for r in parts if r["category"].startswith("ALL")}}
     name = "keypoints" if not a.categories else "keypoints_" + "_".join(sorted(set(a.categories)))
-    reporting.write_report(a.out, name, md, {"pairs": shown, "parts": per_part}, values=values, quick=a.quick, sep="",
+    reporting.write_report(a.out, name, md, {"pairs": shown, "parts": per_part}, values=values, quick=a.quick or bool(a.categories), sep="",
                            stored=[reporting.Table("summary", summary), reporting.Table("parts", parts), reporting.Table("part_shares", shares),
                                    reporting.Table("classes", classes), reporting.Table("pairs", shown)])
 
 
-def pair_folder(work: Path, s: str, t: str, entries: dict, methods) -> Path:
-    """Where one pair's rows, map and decoded samples are cached, keyed by the code that makes them (read once a
-    run: code edited while it runs does not move the pairs it has written)."""
-    return work / "pairs" / caches.cache_key({"source": s, "target": t, "methods": list(methods), "samples": SAMPLES,
+def pair_folder(work: Path, s: str, t: str, entries: dict, methods=None) -> Path:
+    """Where one pair's map, rows and decoded samples are cached, keyed by the code that makes them (read once a
+    run: code edited while it runs does not move the pairs it has written). Every method's rows share the folder:
+    a run of more methods adds theirs (`methods` is not part of the key)."""
+    return work / "pairs" / caches.cache_key({"source": s, "target": t, "samples": SAMPLES,
                                               "entries": [entries[s], entries[t]], "code": _pair_code()}, [])
 
 
@@ -194,9 +196,10 @@ def _npz_key(method: str) -> str:
 
 
 def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Path, earlier: dict | None) -> dict:
-    """One pair's map (saved as map.h5 beside its rows, for the maps through the category), every method's
-    scores (kept from `earlier`, a run that saved no map), fmap's decoded keypoints, and the source points the
-    target's SAMPLES area-weighted points decode to under every method (samples.npz, for the part scores)."""
+    """One pair's map (saved as map.h5 beside its rows, for the maps through the category), the scores of
+    `methods`, fmap's decoded keypoints, and the source points the target's SAMPLES area-weighted points decode
+    to under each method (samples.npz, for the part scores). `earlier`: the pair as a run of other methods
+    cached it, whose map, rows and samples are kept and added to."""
     import contextlib
     import io
 
@@ -205,7 +208,7 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
     from tritex.eval.parts import area_samples
     from tritex.eval.probe import keypoint_scores
     from tritex.transfer.correspond import write_map
-    from tritex.transfer.fmap_field import correspondence
+    from tritex.transfer.fmap_field import correspondence, load_dense_map
 
     pair_rows, pair_seconds = [], {}
     samples, sample_faces = area_samples(probes[t].mesh.vertices, probes[t].mesh.faces, SAMPLES)
@@ -213,11 +216,18 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
     names = sorted(entries[t]["keypoints"])
     keypoints = np.array([entries[t]["keypoints"][n] for n in names], np.float64)
     start = time.perf_counter()
-    with contextlib.redirect_stderr(io.StringIO()):  # each fallback's warning; the scores say enough
-        dense = correspondence(probes[s].features, probes[t].features, probes[s].path, probes[t].path)
-    pair_seconds["map"] = time.perf_counter() - start
+    if earlier is None:
+        with contextlib.redirect_stderr(io.StringIO()):  # each fallback's warning; the scores say enough
+            dense = correspondence(probes[s].features, probes[t].features, probes[s].path, probes[t].path)
+        pair_seconds["map"] = time.perf_counter() - start
+    else:
+        dense = load_dense_map(cached / "map.h5", probes[s], probes[t].features)
+        with np.load(cached / "samples.npz") as z:
+            decoded_samples = dict(z)
+        if not np.array_equal(decoded_samples["faces"], sample_faces):
+            raise ValueError(f"{cached / 'samples.npz'}: its samples are not this target's; delete the folder")
     decoded_fmap = None
-    for method in (["fmap"] if earlier is not None else methods):  # a resumed pair needs only fmap's points
+    for method in methods:
         start = time.perf_counter()
         with contextlib.redirect_stderr(io.StringIO()):  # the keypoints and the samples through one field
             both = decoded_points(method, probes[s], probes[t].features, dense, np.concatenate([keypoints, samples]))
@@ -228,18 +238,20 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
         pair_rows.append(score_row(entries[s]["category"], s, t, method, score, dense.start, dense.torn, dense.residual))
         print(f"{s} -> {t} {method}: pck10 {score['pck10']:.2f}, error {score['mean_error']:.3f}, "
               f"swaps {' '.join(score['swaps']) or '-'}", flush=True)
-    if decoded_fmap is None:  # fmap not among the methods: the maps through the category still need its points
+    if decoded_fmap is None and earlier is None:  # fmap not among the methods: the maps through the category need its points
         with contextlib.redirect_stderr(io.StringIO()):
             decoded_fmap = decoded_keypoints("fmap", probes[s], probes[t].features, dense, entries[t]["keypoints"])
+    found = earlier["found"] if decoded_fmap is None else {k: [float(x) for x in v] for k, v in decoded_fmap.items()}
     if earlier is not None:
-        pair_rows, pair_seconds = earlier["rows"], earlier["seconds"]
+        pair_rows = earlier["rows"] + pair_rows
+        pair_seconds = {k: earlier["seconds"].get(k, 0.0) + pair_seconds.get(k, 0.0) for k in {*earlier["seconds"], *pair_seconds}}
     cached.mkdir(parents=True, exist_ok=True)
-    write_map(cached / "map.h5", dense)
     if earlier is None:
-        buffer = io.BytesIO()
-        np.savez(buffer, **decoded_samples)
-        write_bytes_atomic(cached / "samples.npz", buffer.getvalue())
-    pair = {"rows": pair_rows, "seconds": pair_seconds, "found": {k: [float(x) for x in v] for k, v in decoded_fmap.items()}}
+        write_map(cached / "map.h5", dense)
+    buffer = io.BytesIO()
+    np.savez(buffer, **decoded_samples)
+    write_bytes_atomic(cached / "samples.npz", buffer.getvalue())
+    pair = {"rows": pair_rows, "seconds": pair_seconds, "found": found}
     write_bytes_atomic(cached / "rows.json", json.dumps(pair).encode())
     return pair
 

@@ -362,11 +362,13 @@ def keypoints_goals(res):
     fmap = summary["fmap"]
     pck, swaps = float(fmap["pck10"]), int(fmap["pairs with a swap"])
     error = {m: float(r["mean error"]) for m, r in summary.items()}
+    others = [m for m in ("nearest point", "nn") if m in error]
     text = (f"Over {fmap['pairs']} same-category pairs, fmap's mean PCK@10 % is {pck:.2f} (goal >= 0.9: "
             f"{'met' if pck >= 0.9 else 'not met'}), with a swap on {swaps} pairs (goal: none: {'met' if not swaps else 'not met'}); "
-            f"its mean keypoint error is {error['fmap']:.3f} of the longest side, against {error['nearest point']:.3f} for "
-            f"nearest point and {error['nn']:.3f} for nn (goal: below both: "
-            f"{'met' if error['fmap'] < min(error['nearest point'], error['nn']) else 'not met'}).")
+            f"its mean keypoint error is {error['fmap']:.3f} of the longest side, against "
+            + " and ".join(f"{error[m]:.3f} for {m}" for m in others)
+            + f" (goal: below {'both' if len(others) > 1 else 'it'}: {'met' if all(error['fmap'] < error[m] for m in others) else 'not met'}"
+            + ("" if "nn" in error else "; nn was not run") + ").")
     if "spectral map" in summary:
         spectral = summary["spectral map"]
         text += (f" The spectral map alone, fmap's first step and what fmap was before, scores {float(spectral['pck10']):.2f} "
@@ -377,6 +379,22 @@ def keypoints_goals(res):
         text += (f" Through the category, paths chosen by the residual score {float(routed['pck10']):.2f}; chosen by the "
                  f"keypoints themselves (an oracle), {oracle:.2f}.")
     return text
+
+
+def keypoints_parts_goals(res, method="fmap"):
+    """Issue 30's goals for the parts and the fine keypoint classes, against the keypoint benchmark's tables."""
+    parts = {r["category"]: r for r in rows(_table(res, "keypoints", "parts")) if r["method"] == method}
+    overall = parts.pop(next(c for c in parts if c.startswith("ALL")))
+    mean, low = float(overall["mean"]), float(overall["min pair"])
+    under = int(next(v for k, v in overall.items() if k.startswith("pairs under")))
+    classes = {r["class"]: float(r[method]) for r in rows(_table(res, "keypoints", "classes"))}
+    fine = [c for c in ("tail tip", "fin", "hand") if c in classes]
+    per = "; ".join(f"{c} {float(r['mean']):.2f}" for c, r in sorted(parts.items()))
+    return (f"{method} puts {mean:.2f} of each target's surface on the source's part of the same name, the mean over "
+            f"{overall['pairs']} pairs (goal >= 0.93: {'met' if mean >= 0.93 else 'not met'}; by category: {per}); its worst pair, "
+            f"{overall['worst pair']}, {low:.2f}, and {under} pairs under 0.80 (goal: none: {'met' if not under else 'not met'}). "
+            "PCK@10 % by class: " + ", ".join(f"{c} {classes[c]:.2f}" for c in fine)
+            + f" (goal >= 0.85 each: {'met' if all(classes[c] >= 0.85 for c in fine) else 'not met'}).")
 
 
 def keypoints_starts(res):
@@ -405,6 +423,7 @@ def keypoints_torn(res):
 
 BLOCKS = {
     "keypoints.goals": keypoints_goals,
+    "keypoints.parts_goals": keypoints_parts_goals,
     "keypoints.starts": keypoints_starts,
     "keypoints.torn": keypoints_torn,
     "demo": demo,
