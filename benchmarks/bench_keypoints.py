@@ -26,7 +26,8 @@ part score is the share of them whose source point lies on the source's part of 
 target part they lie on (resources/meshes/parts.yaml, `tritex.eval.parts`), per part and over the target;
 means and the worst pair per category and over every pair. And PCK@10 % by keypoint class
 (KEYPOINT_CLASSES: tail tip, ear or horn, fin, hand, foot, nose or beak, wing tip, head top), over every
-pair's keypoints of that class, for every method. The maps through the category score keypoints only.
+pair's keypoints of that class, for every method. The maps through the category carry the target's
+samples through their intermediate mesh as they carry its keypoints.
 
 Run: .venv/bin/python benchmarks/bench_keypoints.py [--categories fish ...] [--methods fmap nn "nearest point"]
 Writes results/bench/keypoints.md, keypoints_pairs.csv, keypoints_parts.csv (every pair, method and part)
@@ -160,12 +161,12 @@ def main(argv=None):
     rows += routed
     methods = [*a.methods, *([COMPOSED] if routed else [])]
     per_part = add_part_scores(rows, entries, probes, folders)
-    summary, parts, shares, classes = summarise(rows, methods), summarise_parts(rows, a.methods), part_shares(per_part, a.methods), by_class(rows, methods)
+    summary, parts, shares, classes = summarise(rows, methods), summarise_parts(rows, methods), part_shares(per_part, methods), by_class(rows, methods)
     shown = [{k: v for k, v in r.items() if k != "errors"} for r in rows]
     # the report rounds; the results file keeps the tables at four significant digits
     md = ["## Cross-instance keypoints\n\n", reporting.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3}),
           "\n\n### Parts: the share of each target on the source's part of the same name\n\n",
-          reporting.table(parts, digits={"mean": 3, "min pair": 3}), "\n\n### Per part\n\n", reporting.table(shares, digits=dict.fromkeys(a.methods, 3)),
+          reporting.table(parts, digits={"mean": 3, "min pair": 3}), "\n\n### Per part\n\n", reporting.table(shares, digits=dict.fromkeys(methods, 3)),
           "\n\n### PCK@10 % by keypoint class\n\n", reporting.table(classes, digits=dict.fromkeys(methods, 2)),
           "\n\n### Pairs\n\n", reporting.table(shown, digits={"pck5": 2, "pck10": 2, "mean error": 3, "torn": 3, "residual": 4, "parts": 3}),
           "\n\n", reporting.machine_markdown(), "\n"]
@@ -276,8 +277,9 @@ def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual
     the direct map's (the path of least distortion, a path's distortion its worse map's), the residual being
     the registration's own fit.
 
-    The target's keypoints decoded on m (the m <- t map) are carried on by the s <- m map. Also printed:
-    what the best intermediate by its keypoints would score (an oracle no user has)."""
+    The target's keypoints decoded on m (the m <- t map) are carried on by the s <- m map, and so are its
+    samples for the part scores (a row's "decoded", taken by `add_part_scores`). Also printed: what the best
+    intermediate by its keypoints would score (an oracle no user has)."""
     import contextlib
     import io
 
@@ -292,16 +294,23 @@ def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual
     cache = {}
     pairs = sorted(found)
 
-    def carried(s, m, t):  # t's keypoints through m onto s
-        key = (s, m)
-        if key not in cache:
+    def field(s, m):  # the s <- m map's colour field
+        if (s, m) not in cache:
             dense = load_dense_map(pair_folder(work, s, m, entries, methods) / "map.h5", probes[s], probes[m].features)
-            field = target_field(None, probes[m].features, "fmap", "none", probes[s], "none", dense)
-            cache[key] = field
+            cache[s, m] = target_field(None, probes[m].features, "fmap", "none", probes[s], "none", dense)
+        return cache[s, m]
+
+    def carried(s, m, t):  # t's keypoints through m onto s
         names = sorted(found[m, t])
         with contextlib.redirect_stderr(io.StringIO()):
-            points = decoded(cache[key](np.array([found[m, t][n] for n in names], np.float64)))
+            points = decoded(field(s, m)(np.array([found[m, t][n] for n in names], np.float64)))
         return dict(zip(names, points))
+
+    def carried_samples(s, m, t):  # t's samples through m onto s
+        with np.load(pair_folder(work, m, t, entries, methods) / "samples.npz") as z:
+            on_m = z[_npz_key("fmap")]
+        with contextlib.redirect_stderr(io.StringIO()):
+            return decoded(field(s, m)(on_m))
 
     out, oracle = [], []
     for s, t in pairs:
@@ -312,6 +321,7 @@ def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual
         if best is not None and max(residual[best, t], residual[s, best]) < residual[s, t]:
             row = score_row(direct["category"], s, t, COMPOSED, scored[best], direct["start"], direct["torn"],
                             max(residual[best, t], residual[s, best]), via=best)
+            row["decoded"] = carried_samples(s, best, t)
         else:
             row = dict(direct, method=COMPOSED, via="")
         out.append(row)
@@ -344,8 +354,9 @@ def summarise(rows: list[dict], methods) -> list[dict]:
 
 
 def add_part_scores(rows: list[dict], entries: dict, probes: dict, folders: dict) -> list[dict]:
-    """Each pair and method's part score (`tritex.eval.parts.part_agreement` over the target's decoded samples)
-    into its row ("parts": the share on the matching part; "worst part"); returns one row per pair, method and part."""
+    """Each pair and method's part score (`tritex.eval.parts.part_agreement` over the target's decoded samples;
+    a map through the category's carried samples, its row's "decoded") into its row ("parts": the share on the
+    matching part; "worst part"); returns one row per pair, method and part."""
     import numpy as np
 
     from tritex.eval.parts import mesh_labels, part_agreement, parts_at
@@ -356,11 +367,12 @@ def add_part_scores(rows: list[dict], entries: dict, probes: dict, folders: dict
         labels[n] = np.asarray(names)[index]
     out = []
     for r in rows:
-        folder = folders.get((r["source"], r["target"]))
-        with np.load(folder / "samples.npz") as z:
-            if _npz_key(r["method"]) not in z:
-                continue
-            target_parts, decoded = labels[r["target"]][z["faces"]], z[_npz_key(r["method"])]
+        key = _npz_key("fmap" if r["method"] == COMPOSED else r["method"])  # a direct path is fmap's own map
+        with np.load(folders[r["source"], r["target"]] / "samples.npz") as z:
+            target_parts = labels[r["target"]][z["faces"]]
+            decoded = r.pop("decoded") if "decoded" in r else z[key] if key in z else None
+        if decoded is None:
+            continue
         source = probes[r["source"]].mesh
         agreement = part_agreement(target_parts, parts_at(source.vertices, source.faces, labels[r["source"]], decoded))
         worst = min(agreement["parts"], key=agreement["parts"].get)
