@@ -85,3 +85,22 @@ def test_bad_rules_are_named():
         mesh_labels(MESHES / "parts.yaml", "nothing", "fish", mesh.vertices, mesh.faces)
     with pytest.raises(InputError, match=r"mesh 'blub' has parts tail, fin_left, fin_right, fin_dorsal, body; a birds mesh has"):
         mesh_labels(MESHES / "parts.yaml", "blub", "birds", mesh.vertices, mesh.faces)
+
+
+def test_the_benchmark_summarises_parts_by_pair_and_keypoints_by_class():
+    import sys
+
+    sys.path.insert(0, str(MESHES.parents[1] / "benchmarks"))
+    import bench_keypoints
+
+    rows = [{"category": "fish", "source": "a", "target": "b", "method": "fmap", "parts": 0.9,
+             "errors": {"tail_top": 0.05, "fin_left": 0.2, "dorsal": 0.05}},
+            {"category": "fish", "source": "b", "target": "a", "method": "fmap", "parts": 0.7,
+             "errors": {"tail_top": 0.15, "fin_left": 0.02, "nose": 0.01}}]
+    summary = bench_keypoints.summarise_parts(rows, ["fmap"])
+    assert [r["category"] for r in summary] == ["fish", "ALL (mean over pairs)"]
+    assert summary[0]["mean"] == pytest.approx(0.8) and summary[0]["min pair"] == 0.7
+    assert summary[0]["worst pair"] == "b -> a" and summary[0]["pairs under 0.8"] == 1
+    classes = {r["class"]: r for r in bench_keypoints.by_class(rows, ["fmap"])}
+    assert classes["tail tip"]["fmap"] == 0.5 and classes["fin"]["fmap"] == pytest.approx(2 / 3) and classes["fin"]["keypoints"] == 3
+    assert classes["nose or beak"]["fmap"] == 1.0 and "hand" not in classes
