@@ -8,15 +8,15 @@ for fish and birds both, to choose theirs):
                           space (cosine), the raw features alone
   spectral map (learned)  the functional map fitted from the learned descriptors (`correspond.functional_map`
                           and `precise_map`, fmap's first step; ZoomOut included)
-  spectral map (axiomatic) the same from the features stage's descriptors (what fmap does)
   fmap (learned)          the whole fmap (`correspond.fit_map`: starts, registration, pieces) from the learned
                           descriptors, on --fmap-pairs pairs of each category spread over its list (17 s a pair idle)
-  nn, fmap (axiomatic, committed)  the same pairs' nn and fmap rows of the committed benchmarks/results/keypoints.json
+  spectral map, fmap (axiomatic, committed)  the same pairs' rows of the committed benchmarks/results/keypoints.json
+                          (--rerun-axiomatic computes the spectral map here too: on the birds it scored as committed)
 Scores as bench_keypoints.py: PCK at 5 % and 10 % of the longest side, mean error, pairs with a swap.
 --frames instead scores nn (smal) on the quadrupeds in each of the eight frames with Y or Z up, to check
 `tritex.features.ulrssm.SMAL_FRAME`.
 
-Run: .venv/bin/python benchmarks/bench_ulrssm.py --threads 1
+Run: .venv/bin/python benchmarks/bench_ulrssm.py --threads 1 --fmap-pairs 12 --both fish birds humanoids
 Writes results/bench/ulrssm.md and benchmarks/results/ulrssm.json (--frames: ulrssm_frames).
 """
 
@@ -34,10 +34,11 @@ import bench_keypoints  # noqa: E402
 import benchenv  # noqa: E402
 import caches  # noqa: E402
 import reporting  # noqa: E402
+from tritex.runtime.atomic import write_bytes_atomic  # noqa: E402
 
 FEATURE_MODULES = caches.PREPARE_MODULES + ["tritex.features.ulrssm", "tritex.features.ulrssm_operators",
                                             "tritex.features.ulrssm_weights"]
-BOTH = ("fish", "birds")  # the kinds with no checkpoint of their own: both are measured
+BOTH = ("fish", "birds")  # the kinds with no checkpoint of their own: both are measured (--both changes them)
 
 
 def frames():
@@ -156,21 +157,55 @@ def frame_rows(entries, features, cache) -> list[dict]:
     return rows
 
 
+def scored_rows(kind: str, s: str, t: str, label: str, source_desc, target_desc, features, probes, entries) -> list[dict]:
+    """One pair's rows from one descriptor (`label`: a checkpoint, or "axiomatic"): kind "maps" is nn (learned
+    descriptors only) and the spectral map, kind "fmap" the whole fmap."""
+    from tritex.eval.probe import keypoint_scores
+    from tritex.transfer.correspond import MapSettings, fit_map
+
+    fs, ft, kp = features[s].spectral, features[t].spectral, entries[t]["keypoints"]
+    found = []
+    start = time.perf_counter()
+    if kind == "fmap":
+        with contextlib.redirect_stderr(io.StringIO()):
+            dense = fit_map(fs, source_desc, ft, target_desc, (features[s].vertices, features[s].faces),
+                            (features[t].vertices, features[t].faces), MapSettings())
+            found.append((f"fmap ({label})", bench_keypoints.decoded_keypoints("fmap", probes[s], features[t], dense, kp),
+                          time.perf_counter() - start))
+    else:
+        if label != "axiomatic":
+            found.append((f"nn ({label})", nn_points(fs, source_desc, ft, target_desc, kp), time.perf_counter() - start))
+        start = time.perf_counter()
+        with contextlib.redirect_stderr(io.StringIO()):
+            found.append((f"spectral map ({label})", spectral_points(fs, source_desc, ft, target_desc, kp), time.perf_counter() - start))
+    return [row(entries[s]["category"], s, t, method, keypoint_scores(points, entries[s]["keypoints"]), seconds)
+            for method, points, seconds in found]
+
+
+def pair_cache(cache: Path, kind: str, s: str, t: str, label: str, entries: dict) -> Path:
+    """Where one pair's rows of one descriptor and kind are kept, keyed by the code that makes them."""
+    key = caches.cache_key({"kind": kind, "source": s, "target": t, "descriptor": label, "entries": [entries[s], entries[t]]},
+                           FEATURE_MODULES + bench_keypoints.PAIR_MODULES)
+    return cache / "pairs" / f"{s}-{t}-{label}-{kind}-{key}.json"
+
+
 def main(argv=None):
     p = benchenv.parser(__doc__, "ulrssm")
     p.add_argument("--categories", nargs="+", help="only these categories (default: all)")
-    p.add_argument("--fmap-pairs", type=int, default=8, help="pairs per category that also get the whole fmap")
+    p.add_argument("--fmap-pairs", type=int, default=5, help="pairs per category that also get the whole fmap")
+    p.add_argument("--both", nargs="+", default=list(BOTH), help="categories measured with both checkpoints")
+    p.add_argument("--rerun-axiomatic", action="store_true", help="compute the axiomatic spectral map instead of reading it")
     p.add_argument("--frames", action="store_true", help="score smal's nn in the eight candidate frames instead")
     a = p.parse_args(argv)
     benchenv.set_threads(a.threads)
 
     from tritex.config.loading import resolve
-    from tritex.eval.probe import keypoint_scores, position_coded
+    from tritex.eval.probe import position_coded
     from tritex.features import FeatureConfig
     from tritex.features.store import read_features
     from tritex.features.ulrssm import checkpoint_for
     from tritex.geometry.mesh_io import load_mesh
-    from tritex.transfer.correspond import MapSettings, descriptors, fit_map
+    from tritex.transfer.correspond import descriptors
     from tritex.transfer.source_asset import SourceAsset
 
     resolved = resolve({"preset": "cpu"})
@@ -194,41 +229,32 @@ def main(argv=None):
                                stored=[reporting.Table("summary", summary)])
         return
 
-    earlier = {m: committed(m) for m in ("nn", "fmap")}
+    earlier = {m: committed(m) for m in ("spectral map", "fmap")}
     axiomatic = {n: descriptors(f.features, f.channels, f.spectral) for n, f in features.items()}
     rows = []
     for category in sorted({e["category"] for e in entries.values()}):
         names = sorted(n for n, e in entries.items() if e["category"] == category)
-        checkpoints = ("smal", "dt4d") if category in BOTH else (checkpoint_for(category),)
+        checkpoints = ("smal", "dt4d") if category in a.both else (checkpoint_for(category),)
         feats = {c: {n: learned(n, features[n].spectral, c, cache) for n in names} for c in checkpoints}
         probes = {n: SourceAsset(position_coded(load_mesh(prepared[n][0])), features[n], str(prepared[n][1])) for n in names}
         pairs = [(s, t) for s in names for t in names if s != t]
         step = max(1, len(pairs) // max(a.fmap_pairs, 1))
+        descriptors_of = {f"learned, {c}": feats[c] for c in checkpoints}
+        if a.rerun_axiomatic:
+            descriptors_of["axiomatic"] = axiomatic
         for index, (s, t) in enumerate(pairs):
             whole = a.fmap_pairs > 0 and index % step == 0 and index // step < a.fmap_pairs
-            fs, ft, kp = features[s].spectral, features[t].spectral, entries[t]["keypoints"]
-            scored = []
-            start = time.perf_counter()
-            with contextlib.redirect_stderr(io.StringIO()):
-                points = spectral_points(fs, axiomatic[s], ft, axiomatic[t], kp)
-            scored.append(("spectral map (axiomatic)", points, time.perf_counter() - start))
-            for c in checkpoints:
-                start = time.perf_counter()
-                scored.append((f"nn (learned, {c})", nn_points(fs, feats[c][s], ft, feats[c][t], kp), time.perf_counter() - start))
-                start = time.perf_counter()
-                with contextlib.redirect_stderr(io.StringIO()):
-                    points = spectral_points(fs, feats[c][s], ft, feats[c][t], kp)
-                scored.append((f"spectral map (learned, {c})", points, time.perf_counter() - start))
-                if whole:
-                    start = time.perf_counter()
-                    with contextlib.redirect_stderr(io.StringIO()):
-                        dense = fit_map(fs, feats[c][s], ft, feats[c][t], (features[s].vertices, features[s].faces),
-                                        (features[t].vertices, features[t].faces), MapSettings())
-                        points = bench_keypoints.decoded_keypoints("fmap", probes[s], features[t], dense, kp)
-                    scored.append((f"fmap (learned, {c})", points, time.perf_counter() - start))
-            for method, points, seconds in scored:
-                rows.append(row(category, s, t, method, keypoint_scores(points, entries[s]["keypoints"]), seconds))
-            for method in ("nn", "fmap") if whole else ("nn",):
+            for kind in ("maps", "fmap") if whole else ("maps",):
+                for label, desc in descriptors_of.items():
+                    if kind == "fmap" and label == "axiomatic":
+                        continue
+                    saved = pair_cache(cache, kind, s, t, label, entries)
+                    if not saved.exists():  # else kept by an earlier run
+                        made = scored_rows(kind, s, t, label, desc[s], desc[t], features, probes, entries)
+                        saved.parent.mkdir(parents=True, exist_ok=True)
+                        write_bytes_atomic(saved, json.dumps(made).encode())
+                    rows += json.loads(saved.read_text())
+            for method in ("spectral map", "fmap") if whole else ("spectral map",):
                 if (s, t) in earlier[method]:
                     rows.append({"category": category, "source": s, "target": t, "method": f"{method} (axiomatic, committed)",
                                  **earlier[method][s, t], "seconds": None})
