@@ -43,3 +43,69 @@ def test_a_scattered_map_tears_past_the_warning_and_a_smooth_one_tears_nothing()
     left = np.flatnonzero(scattered[:, 0] < 0)
     scattered[left] = scattered[np.random.default_rng(0).permutation(left)]
     assert torn_fraction(target, scattered) > TORN_SHARE
+
+
+def _rotation(axis, degrees):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(np.radians(degrees) * np.asarray(axis, np.float64) / np.linalg.norm(axis)).as_matrix()
+
+
+def _sphere():
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    return np.asarray(sphere.vertices), np.asarray(sphere.faces, np.int64)
+
+
+def test_local_rotations_recover_the_turn_of_a_rigidly_turned_surface():
+    from tritex.transfer.register import local_rotations, mesh_edges
+
+    vertices, faces = _sphere()
+    edges = mesh_edges(faces)
+    assert len(edges) == 3 * len(faces) // 2  # a closed surface: every edge between two faces, counted once
+    turn = _rotation([1, 2, 3], 40)
+    rest = vertices[edges[:, 0]] - vertices[edges[:, 1]]
+    rot = local_rotations(rest, rest @ turn.T, edges, len(vertices))
+    assert np.abs(rot - turn).max() < 1e-9
+    mirrored = local_rotations(rest, rest * [-1, 1, 1], edges, len(vertices))  # a reflection is no rotation
+    assert np.allclose(np.linalg.det(mirrored), 1.0)
+
+
+def test_the_rigid_step_wants_a_sheared_surface_back_at_its_own_edge_lengths():
+    from tritex.transfer.register import _rigid_edges, mesh_edges
+
+    vertices, faces = _sphere()
+    edges = mesh_edges(faces)
+    turned = vertices @ _rotation([0, 1, 0], 30).T
+    wanted, rest = _rigid_edges(vertices, turned, edges, np.eye(3))
+    assert np.abs(wanted - (turned[edges[:, 0]] - turned[edges[:, 1]])).max() < 1e-9  # a rigid turn is already as wanted
+    sheared = vertices + np.outer(vertices[:, 1], [0.6, 0, 0])  # the top slides sideways over the bottom
+    wanted, rest = _rigid_edges(vertices, sheared, edges, np.eye(3))
+    moved = sheared[edges[:, 0]] - sheared[edges[:, 1]]
+    stretch = lambda e: np.abs(np.linalg.norm(e, axis=1) / np.linalg.norm(rest, axis=1) - 1).mean()
+    assert stretch(moved) > 0.1 and stretch(wanted) < 0.25 * stretch(moved)
+    stretched, _ = _rigid_edges(vertices, sheared, edges, np.diag([2.0, 1, 1]))  # the affine part's stretch is not undone
+    assert np.linalg.norm(stretched, axis=1).mean() > 1.2 * np.linalg.norm(wanted, axis=1).mean()
+
+
+def test_a_loose_piece_joins_the_registration_with_the_body_s_values_beside_it():
+    from tritex.features.spectral import Spectral
+    from tritex.transfer.pieces import piece_labels, with_loose_pieces
+
+    vertices, faces = _sphere()
+    n = len(vertices)
+    body = Spectral(vertices, faces, np.zeros(3), vertices.copy(), np.full(n, 1.0 / n), np.zeros((n, 3), np.int64),
+                    np.zeros((n, 3)), 0, 1.0, 2)  # eigenfunctions: the coordinates, so a value says where on the body
+    arm = np.array([[1.0, 0.05, 0.0], [1.0, -0.05, 0.0], [1.3, -0.6, 0.0], [1.3, -0.7, 0.0]])  # a strip off the right side
+    all_vertices = np.concatenate([arm, vertices])  # the loose piece first: the body is found, not assumed
+    all_faces = np.concatenate([np.array([[0, 1, 2], [1, 3, 2]]), 4 + faces])
+    label, count = piece_labels(all_vertices, all_faces)
+    assert count == 2
+    whole = with_loose_pieces(body, all_vertices, all_faces, label, count)
+    assert len(whole.vertices) == n + 4 and np.array_equal(whole.vertices[n:], arm)
+    assert np.array_equal(whole.faces[: len(faces)], faces) and np.array_equal(whole.faces[len(faces):], n + np.array([[0, 1, 2], [1, 3, 2]]))
+    assert np.isclose(whole.areas[n:].sum(), 0.5 * (0.1 * 0.3 + 0.1 * 0.3) * 1.0, rtol=0.3)  # the strip's area, its vertices' shares
+    beside = arm / np.linalg.norm(arm, axis=1, keepdims=True)  # each arm vertex's closest place on the (faceted unit) body
+    assert np.abs(whole.evecs[n:] - beside).max() < 0.06 and whole.evecs[n + 3, 1] < -0.45 < 0.04 < whole.evecs[n, 1]
+    assert with_loose_pieces(body, vertices, faces, *piece_labels(vertices, faces)) is body  # one piece: the body alone

@@ -21,6 +21,8 @@ How (the machinery is pyFM's, `pyfmaps` on PyPI):
    matched axis by axis: meshes of a category face the same way once normalized, the paper's own
    assumption). The start whose registration ends at the lower energy wins: that criterion is the
    registration's own and favours neither start. A turned target's canonical start ends far off.
+   The target's loose pieces are registered with its largest one (`register_pieces`), each moving as
+   the body beside it does.
 6. Pieces (`tritex.transfer.pieces`): every target piece is matched to the source pieces it may take
    colours from. A target point then maps, through the deformation, to its closest point on those
    pieces of the source's surface (`deformed_points`, `MapLookup` in `tritex.transfer.fmap_field`).
@@ -28,6 +30,7 @@ How (the machinery is pyFM's, `pyfmaps` on PyPI):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,7 +38,7 @@ import scipy.sparse as sp
 
 from tritex.features import FRAME_CHANNELS
 from tritex.features.spectral import Spectral, locate
-from tritex.transfer.pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels
+from tritex.transfer.pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels, with_loose_pieces
 from tritex.transfer.register import RegisterSettings, apply_affine, register, source_surface, tips
 
 MAP_FORMAT = "tritex-map/2"
@@ -62,6 +65,7 @@ class MapSettings:
     trim: float = 0.2  # share of the worst correspondences the similarity fit ignores
     starts: tuple[str, ...] = ("canonical", "intrinsic")  # the registration's starts (STARTS)
     snap_reach: float = 0.03  # spectral images this close to the registration's may replace them (`snapped`)
+    register_pieces: bool = True  # the loose pieces registered with the body (`tritex.transfer.pieces.with_loose_pieces`)
     register: RegisterSettings = field(default_factory=RegisterSettings)
 
 
@@ -389,16 +393,17 @@ def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_
     source_tips = source.vertices[tips(source.vertices, source.faces, settings.register.tip_radius)]
     target_tips = tips(target.vertices, target.faces, settings.register.tip_radius)
     onto = source_surface(s_vertices, s_faces, settings.register)  # the same for every start
-    runs = {name: register(target, onto, STARTS[name](s_vertices, t_vertices, intrinsic), settings.register,
+    t_label, n_t = piece_labels(t_vertices, t_faces)
+    whole = with_loose_pieces(target, t_vertices, t_faces, t_label, n_t) if settings.register_pieces and n_t <= MAX_PIECES else target
+    runs = {name: register(whole, onto, STARTS[name](s_vertices, t_vertices, intrinsic), settings.register,
                            source_tips, target_tips, points) for name in settings.starts}
     start = min(runs, key=lambda name: runs[name].energy)
-    reg = runs[start]
+    reg = dataclasses.replace(runs[start], displacement=runs[start].displacement[: len(target.vertices)])  # the body's
     displacement = snapped(target, reg, points, settings)
     dense = DenseMap(target.vertices, face, bary, points, fm, np.eye(4), start, 0.0, reg.affine, displacement,
                      np.ones((1, 1), bool), {n: float(r.energy) for n, r in runs.items()}, float(reg.residual),
                      spectral_points=points)
     warnings = []
-    t_label, n_t = piece_labels(t_vertices, t_faces)
     s_label, n_s = piece_labels(s_vertices, s_faces)
     if max(n_t, n_s) > MAX_PIECES:
         warnings.append(f"{max(n_t, n_s)} separate pieces (over {MAX_PIECES}): mapped as one surface, pieces not matched")

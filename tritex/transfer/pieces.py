@@ -108,3 +108,37 @@ def closest_on_pieces(vertices, faces, face_piece, points, point_piece, allowed)
         f, b = locate(vertices, np.asarray(faces)[faces_used], points[sel])
         face[sel], bary[sel] = faces_used[f], b
     return face, bary
+
+
+def body_piece(vertices, faces, label, body_vertices) -> int:
+    """The piece the spectral mesh (`body_vertices`, the target's largest piece) lies on."""
+    return int(np.bincount(label[locate(vertices, faces, body_vertices)[0]]).argmax())
+
+
+def with_loose_pieces(target, vertices, faces, label, count: int):
+    """The target's spectral mesh with its loose pieces appended (their vertices after the spectral mesh's),
+    for the registration: each loose vertex's eigenfunction values are the body's at its closest place on it,
+    so every piece moves in the fit as `tritex.transfer.correspond.deformed_points` moves it after.
+
+    Why: a body of several shells (Kenney's character: torso, head, arms and legs apart) registered by its
+    largest shell alone has that torso stretched over the source's head and limbs; with its pieces in
+    the fit, the source's limbs pull on the target's limbs.
+    """
+    import dataclasses
+
+    vertices, faces = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    if count < 2:
+        return target
+    body = body_piece(vertices, faces, label, target.vertices)
+    loose_faces = faces[label != body]
+    used, local = np.unique(loose_faces, return_inverse=True)
+    points = vertices[used]
+    face, bary = locate(target.vertices, target.faces, points)
+    evecs = np.einsum("nk,nkd->nd", bary, target.evecs[target.faces[face]])
+    tri = points[local.reshape(-1, 3)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    areas = np.bincount(local.reshape(-1), weights=np.repeat(area / 3, 3), minlength=len(used))
+    n = len(target.vertices)
+    return dataclasses.replace(target, vertices=np.concatenate([target.vertices, points]),
+                               faces=np.concatenate([target.faces, n + local.reshape(-1, 3)]),
+                               evecs=np.concatenate([target.evecs, evecs]), areas=np.concatenate([target.areas, areas]))

@@ -15,7 +15,12 @@ How (a symmetric non-rigid ICP in the spirit of Smooth Shells, Eisenberger et al
   its nearest target vertex, among those whose normals agree, with robust weights, and solves one
   small least-squares problem for the affine map and the coefficients, the coefficients penalised by
   their eigenvalues (the displacement's Dirichlet energy);
-- k grows and the penalty falls, coarse to fine.
+- k grows and the penalty falls, coarse to fine;
+- optionally (`rigid_weight`), an as-rigid-as-possible term (Sorkine & Alexa 2007) on the mesh's edges:
+  each round turns every vertex's edges by the rotation that best fits their current ones, and pulls
+  the edges there, so a part bends and stretches as a whole rather than sliding along the surface.
+The target may be the spectral mesh with its loose pieces appended (`tritex.transfer.pieces.with_loose_pieces`):
+then the source's limbs pull on a limb modelled as a shell of its own.
 `register` returns the start or the final stage's state, whichever has the lower energy (mean squared
 residual of the symmetric pairing plus the final stage's penalty on the deformation), so a target that
 already lies on its source stays exactly where it is; that energy ranks different starts without
@@ -49,6 +54,7 @@ class RegisterSettings:
     intrinsic_weight: float = 1.0  # pull towards the spectral map's image where it agrees with the deformation
     intrinsic_reach: float = 0.05  # agreement scale (share of the longest side) of that pull
     intrinsic_stages: int = 4  # the stages of the schedule that feel it; the last ones fit the surfaces alone
+    rigid_weight: float = 0.0  # as-rigid-as-possible pull on the edges (`_rigid_edges`), against the data weight; 0: none
 
 
 @dataclass
@@ -152,6 +158,34 @@ def _paired_tips(target_points, source_points, reach: float, midline: float = 0.
     return rows, t_best[rows]
 
 
+def mesh_edges(faces: np.ndarray) -> np.ndarray:
+    """The unique edges (m, 2) of a triangle mesh."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    return np.unique(edges, axis=0)
+
+
+def local_rotations(rest: np.ndarray, moved: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3, 3): each vertex's rotation that best turns its edges' `rest` vectors into their `moved` ones
+    (Sorkine & Alexa 2007's local step, uniform weights)."""
+    cov = np.einsum("ei,ej->eij", rest, moved)
+    total = np.zeros((n, 3, 3))
+    np.add.at(total, edges[:, 0], cov)
+    np.add.at(total, edges[:, 1], cov)
+    u, _, vt = np.linalg.svd(total)
+    flip = np.where(np.linalg.det(vt.transpose(0, 2, 1) @ u.transpose(0, 2, 1)) < 0, -1.0, 1.0)
+    vt[:, 2] *= flip[:, None]
+    return vt.transpose(0, 2, 1) @ u.transpose(0, 2, 1)
+
+
+def _rigid_edges(rel, current, edges, affine):
+    """Each edge's vector as the as-rigid-as-possible step wants it: the start's edge under the current affine
+    part, turned by the mean of its two vertices' local rotations onto the current surface. Pulling the edges
+    there lets a neck or a tail bend and stretch as a whole, where the smoothness term alone lets it slide."""
+    rest = (rel[edges[:, 0]] - rel[edges[:, 1]]) @ affine
+    rot = local_rotations(rest, current[edges[:, 0]] - current[edges[:, 1]], edges, len(current))
+    return 0.5 * np.einsum("eij,ej->ei", rot[edges[:, 0]] + rot[edges[:, 1]], rest), rest
+
+
 def _weights(distance, agree, area, scale):
     w = area * np.minimum(1.0, scale / np.maximum(distance, 1e-12))
     return np.where(agree, w, 0.1 * w)
@@ -210,7 +244,7 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
 
     `source_tips` (points, `tips` of the source) are paired with `target_tips` (the target spectral mesh's
     `tips`, vertex indices) from `tip_stage` on.
-    `intrinsic` (the spectral map's image of every target spectral vertex) guides the first
+    `intrinsic` (the spectral map's image of each of the first target vertices, the body's) guides the first
     `intrinsic_stages` where it agrees with the deformation: into the right valley on a bent or
     stretched copy, and nowhere where it swapped two parts; the last stages fit the surfaces alone, so
     a target that lies on its source (a remeshed copy) is a fixed point: both pairings are exact there.
@@ -232,9 +266,12 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
     tip_vertices, tip_points = np.zeros(0, np.int64), np.zeros((0, 3))
     final_penalty = settings.schedule[-1][1]
     best = (float("inf"), float("inf"), current, coef, True)  # (energy, residual, vertices, coefficients, the start?)
+    edges = mesh_edges(faces) if settings.rigid_weight > 0 else np.zeros((0, 2), np.int64)
     for stage, (k, penalty) in enumerate(settings.schedule):
         k = min(k, k_max)
         design = np.concatenate([rel, phi[:, :k]], axis=1)
+        edge_design = design[edges[:, 0]] - design[edges[:, 1]]
+        edge_normal = edge_design.T @ edge_design
         if stage == settings.tip_stage and len(target_tips):
             rows, cols = _paired_tips(current[target_tips], source_tips, settings.tip_reach, settings.tip_midline)
             tip_vertices, tip_points = target_tips[rows], source_tips[cols]
@@ -250,11 +287,12 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
             w_b = _weights(d_b, ok_b, s_area, settings.robust)
             weight = w_f.copy()
             rhs_points = w_f[:, None] * (near - centre)
-            if intrinsic is not None and stage < settings.intrinsic_stages:
-                gap = np.linalg.norm(current - intrinsic, axis=1)
-                w_int = settings.intrinsic_weight * t_area * np.exp(-((gap / settings.intrinsic_reach) ** 2))
-                weight += w_int
-                rhs_points += w_int[:, None] * (intrinsic - centre)
+            if intrinsic is not None and stage < settings.intrinsic_stages:  # its rows: the first vertices (the body's)
+                m = len(intrinsic)
+                gap = np.linalg.norm(current[:m] - intrinsic, axis=1)
+                w_int = settings.intrinsic_weight * t_area[:m] * np.exp(-((gap / settings.intrinsic_reach) ** 2))
+                weight[:m] += w_int
+                rhs_points[:m] += w_int[:, None] * (intrinsic - centre)
             if len(tip_vertices):
                 w_tip = settings.tip_weight * float(weight.sum() + w_b.sum()) / len(tip_vertices)
                 np.add.at(weight, tip_vertices, w_tip)
@@ -265,6 +303,11 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
             lhs = design.T @ (weight[:, None] * design) + back_design.T @ (w_b[:, None] * back_design) + np.diag(reg)
             rhs = design.T @ rhs_points + back_design.T @ (w_b[:, None] * (points - centre))
             rhs[:3] += settings.affine_penalty * total * coef[:3]  # towards the affine map so far
+            if len(edges):
+                wanted, rest = _rigid_edges(rel, current, edges, coef[:3])
+                w_rigid = settings.rigid_weight * total / max(float((rest**2).sum()), 1e-300)
+                lhs += w_rigid * edge_normal
+                rhs += w_rigid * (edge_design.T @ wanted)
             solved = np.linalg.solve(lhs, rhs)
             coef = np.zeros_like(coef)
             coef[:3], coef[3 : 3 + k] = solved[:3], solved[3:]
