@@ -54,7 +54,10 @@ class RegisterSettings:
     intrinsic_weight: float = 1.0  # pull towards the spectral map's image where it agrees with the deformation
     intrinsic_reach: float = 0.05  # agreement scale (share of the longest side) of that pull
     intrinsic_stages: int = 4  # the stages of the schedule that feel it; the last ones fit the surfaces alone
-    rigid_weight: float = 0.0  # as-rigid-as-possible pull on the edges (`_rigid_edges`), against the data weight; 0: none
+    # As-rigid-as-possible pull on the edges (`_rigid_edges`), against the data weight; 0: none. Off: at 0.02 the
+    # keypoint benchmark's birds gained (part score 0.568 -> 0.585, PCK@10 0.63 -> 0.77), humanoids lost (PCK@10 0.72 -> 0.70
+    # on 22 pairs) and 8 quadruped pairs held their part score (0.802) but lost PCK@5 (0.72 -> 0.66).
+    rigid_weight: float = 0.0
 
 
 @dataclass
