@@ -75,6 +75,10 @@ BENCHMARKS = {
     "learned_descriptor": ("bench_learned_descriptor.py", "A learned descriptor per category (DiffusionNet) against the axiomatic one",
                            ["--quick"], ["--categories", "fish", "birds", "--minutes", "6"], False, False),
     "fmap_speed": ("bench_fmap_speed.py", "fmap speed per target", ["--quick"], [], False, False),
+    "ulrssm": ("bench_ulrssm.py", "ULRSSM's learned features (vendored checkpoints) on the keypoint benchmark",
+               ["--quick"], ["--fmap-pairs", "12", "--both", "fish", "birds", "humanoids"], False, False),
+    "ulrssm_frames": ("bench_ulrssm.py", "ULRSSM smal: nn in each candidate frame (quadrupeds)", ["--quick", "--frames"],
+                      ["--frames"], False, False),
     "appearance_loss": ("bench_appearance_loss.py", "Appearance loss (L_app) choice",
                         ["--meshes", "fish3", "--steps", "5"], ["--meshes", "fish3", "--steps", "600"], False, False),
     "train_step": ("bench_train_step.py", "One training step at the paper preset's sizes",
@@ -85,7 +89,7 @@ BENCHMARKS = {
     "demo": ("bench_demo.py", "The demo from a fresh work folder (snakemake --cores 2)", ["--quick"], [], False, False),
 }
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
-OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "learned_descriptor", "fmap_speed", "demo", "train_profile", "train_load", "ablation_heads")
+OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "learned_descriptor", "fmap_speed", "ulrssm", "ulrssm_frames", "demo", "train_profile", "train_load", "ablation_heads")
 QUALITY = {"quality": Path("quality") / "quality.md", "quality_source_point": Path("quality") / "source_point" / "quality.md"}
 # The others only print their report (saved here as <name>.md); each writes its results file where
 # TRITEX_BENCH_RESULTS names the folder (`reporting.print_report`), which run_all sets for them in full mode too.
