@@ -15,7 +15,7 @@ from tritex.transfer.correspond import (project_to_triangles, read_map,
                                rotation_angle_deg, similarity_fit, write_map)
 from tritex.transfer.bake import export_glb
 from tritex.eval.deform import bend, fatter_body, load_normalized, remesh, renormalize, rotated_bend, small_rotation, turn
-from tritex.geometry.stages import rotation_matrix, transformed
+from tritex.geometry.stages import read_transform, rotation_matrix, transformed
 from tritex.render.images import albedo
 from tritex.eval.evaluate import evaluate_pair
 from tritex.features import FeatureConfig
@@ -127,7 +127,8 @@ def test_a_remeshed_copy_maps_as_well_as_nearest_points(tmp_path):
     mesh = load_mesh(tgt_files[0])
     nearest = bake(mesh, lambda p: albedo(source.mesh, *locate(source.mesh.vertices, source.mesh.faces, p)), Bake(size=512))
     export_glb(nearest, tmp_path / "nearest.glb", read_frame(tgt_files[2]))
-    scores = {m: evaluate_pair(src_files[0], tmp_path / f"{m}.glb", tgt_files[2], tmp_path / "truth.glb", size=128)["psnr"]
+    frame = read_transform(tgt_files[2])
+    scores = {m: evaluate_pair(src_files[0], tmp_path / f"{m}.glb", frame, tmp_path / "truth.glb", size=128)["psnr"]
               for m in ("fmap", "nearest")}
     assert scores["fmap"] >= scores["nearest"] - 0.5, scores
 
@@ -160,7 +161,7 @@ def test_fmap_self_transfer_reproduces_the_texels(tmp_path):
     out = tmp_path / "self.glb"
     transfer_one(None, *files, out, "fmap", Bake(size=512), source=SourceAsset.load(files[0], files[1]),
                  map_out=tmp_path / "map.h5")
-    scores = evaluate_pair(files[0], out, files[2], tmp_path / "spot_raw.glb", size=128)
+    scores = evaluate_pair(files[0], out, read_transform(files[2]), tmp_path / "spot_raw.glb", size=128)
     assert scores["psnr"] > SELF_PSNR_DB, scores
     assert 0.95 < scores["sharpness"] < 1.05
     dense = read_map(tmp_path / "map.h5")

@@ -14,7 +14,7 @@ from tritex.cli import main
 from tritex.eval.deform import make_benchmark
 from tritex.eval.evaluate import evaluate_pair, write_table
 from tritex.geometry.mesh_io import load_mesh, save_glb
-from tritex.geometry.stages import normalize_file
+from tritex.geometry.stages import normalize_file, read_transform
 from tritex.geometry.provenance import make_record, stamped
 
 
@@ -25,13 +25,13 @@ def fish(normalized_fish):
 
 def test_self_pair_is_perfect_and_a_recoloured_one_is_not(fish, tmp_path):
     original = shared_mesh("fish/quaternius_fish3.glb")
-    same = evaluate_pair(fish / "n.glb", original, fish / "n.json", original, size=96)
+    same = evaluate_pair(fish / "n.glb", original, read_transform(fish / "n.json"), original, size=96)
     assert same["psnr"] == np.inf or same["psnr"] > 60
     assert same["hist_to_source"] < 1e-9 and abs(same["sharpness"] - 1) < 1e-6 and same["delta_e"] < 1e-6
     grey = load_mesh(original)
     grey.colors[:, :3] = 0.5
     save_glb(grey, tmp_path / "grey.glb")
-    worse = evaluate_pair(fish / "n.glb", tmp_path / "grey.glb", fish / "n.json", original, size=96)
+    worse = evaluate_pair(fish / "n.glb", tmp_path / "grey.glb", read_transform(fish / "n.json"), original, size=96)
     assert worse["psnr"] < 20 and worse["hist_to_source"] > 0.5 and worse["sharpness"] < 0.5
 
 
@@ -42,12 +42,12 @@ def test_weighted_metrics_run_through_their_loaders(fish, tmp_path):
     torch.manual_seed(0)
     CLIPVisionModelWithProjection(CLIPVisionConfig(**TINY_VISION, projection_dim=16)).save_pretrained(tmp_path / "clip")
     original = shared_mesh("fish/quaternius_fish3.glb")
-    row = evaluate_pair(fish / "n.glb", original, fish / "n.json", None, 64, str(inception), str(tmp_path / "clip"))
+    row = evaluate_pair(fish / "n.glb", original, read_transform(fish / "n.json"), None, 64, str(inception), str(tmp_path / "clip"))
     assert row["sifid"] == pytest.approx(0.0, abs=1e-3)
     assert row["clip"] == pytest.approx(1.0, abs=1e-4)
     shark = shared_mesh("fish/quaternius_shark.glb")
     normalize_file(shark, tmp_path / "s.glb", tmp_path / "s.json")
-    other = evaluate_pair(fish / "n.glb", shark, tmp_path / "s.json", None, 64, str(inception), str(tmp_path / "clip"))
+    other = evaluate_pair(fish / "n.glb", shark, read_transform(tmp_path / "s.json"), None, 64, str(inception), str(tmp_path / "clip"))
     assert other["sifid"] > max(100 * row["sifid"], 1e-4) and other["clip"] < row["clip"]
     assert "psnr" not in other  # no ground truth, no pixel-aligned metrics
 

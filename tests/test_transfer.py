@@ -15,7 +15,7 @@ from tritex.transfer.bake import validate_gltf, ValidatorMissing
 from tritex.eval.evaluate import evaluate_pair
 from tritex.runtime.errors import MeshError
 from tritex.geometry.mesh_io import load_mesh
-from tritex.geometry.stages import normalize_file, simplify_file
+from tritex.geometry.stages import normalize_file, read_transform, simplify_file
 from tritex.model.train import train
 from tritex.config.settings import Bake
 from tritex.transfer.network_field import load_model
@@ -39,11 +39,11 @@ def test_self_transfer_reproduces_the_source(model):
     out = tmp / "self.glb"
     transfer_one(m, tmp / "n.glb", tmp / "f0.h5", tmp / "n.json", out, "network", Bake(size=256), palette="none", align="none")
     src = shared_mesh("fish/quaternius_fish3.glb")
-    net = evaluate_pair(tmp / "n.glb", out, tmp / "n.json", src, size=128)
+    net = evaluate_pair(tmp / "n.glb", out, read_transform(tmp / "n.json"), src, size=128)
     assert net["psnr"] > SELF_PSNR_DB, net
     nn_out = tmp / "self_nn.glb"
     transfer_one(m, tmp / "n.glb", tmp / "f0.h5", tmp / "n.json", nn_out, "nn", Bake(size=256), palette="none", align="none")
-    nn = evaluate_pair(tmp / "n.glb", nn_out, tmp / "n.json", src, size=128)
+    nn = evaluate_pair(tmp / "n.glb", nn_out, read_transform(tmp / "n.json"), src, size=128)
     assert nn["psnr"] > SELF_PSNR_DB, nn
     # Not a constant colour: the result carries the source's palette.
     assert net["sharpness"] > 0.3 and net["hist_to_source"] < 0.8

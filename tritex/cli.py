@@ -516,14 +516,17 @@ def _evaluate_pair(p):
     p.add_argument("--device", default="auto", help="torch device: auto (CUDA when there is one), cpu or cuda[:N]")
 
     def run(a):
-        from tritex.eval.evaluate import evaluate_pair
-        from tritex.runtime.atomic import write_json_atomic
-        from tritex.runtime.device import pick_device
         from tritex.geometry.provenance import check_transfer
+        from tritex.geometry.stages import read_transform
 
         category, source, target, expected = a.label
         method = check_transfer(a.result, expected, source)["method"]
-        row = evaluate_pair(a.source, a.result, a.frame, a.gt, a.size, a.inception, a.clip, str(pick_device(a.device)))
+        frame = read_transform(a.frame) if a.frame else None  # a bad file is refused before the renderer's imports
+        from tritex.eval.evaluate import evaluate_pair
+        from tritex.runtime.atomic import write_json_atomic
+        from tritex.runtime.device import pick_device
+
+        row = evaluate_pair(a.source, a.result, frame, a.gt, a.size, a.inception, a.clip, str(pick_device(a.device)))
         write_json_atomic(a.out, {"category": category, "source": source, "target": target, "method": method} | row)
         print(f"{category}/{source} -> {target}: " + ", ".join(f"{k}={v:.4g}" for k, v in row.items()))
 

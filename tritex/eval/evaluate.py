@@ -98,7 +98,7 @@ def in_frame(mesh: Mesh, frame: np.ndarray | None) -> Mesh:
 def evaluate_pair(
     source_glb,
     result_glb,
-    frame_json=None,
+    frame: np.ndarray | None = None,
     gt_glb=None,
     size: int = CPU.evaluation.size,
     inception_weights: str = CPU.evaluation.inception_weights,
@@ -108,12 +108,11 @@ def evaluate_pair(
     """The paper's protocol on one pair: source and result from the same 10 views, plus GT metrics.
 
     The source is its normalized GLB; the result and the optional ground truth are in the
-    target's original frame and are brought back with the target's normalization JSON.
+    target's original frame and are brought back with `frame`, the target's normalization matrix
+    (`tritex.geometry.stages.read_transform` of its JSON, read by the caller before this module's imports).
     """
     from tritex.geometry.mesh_io import load_mesh
-    from tritex.geometry.stages import read_transform
 
-    frame = read_transform(frame_json) if frame_json else None  # a bad frame file fails before any rendering
     source = view_set(load_mesh(source_glb), size)
     result = view_set(in_frame(load_mesh(result_glb), frame), size)
     p, pm = pooled(result.images, result.masks)
