@@ -571,8 +571,8 @@ def _batch(p):
     p.add_argument("--after", nargs="*", default=[], help="manifests of the stages this one reads (why an input is missing)")
     p.add_argument("--item-args", default="", help="arguments added to every item's command that change how it runs, "
                                                    "not what it writes (not part of the stamps)")
-    p.add_argument("--outputs-check", default="", help="the job's outputs_check param (tritex.runtime.batch.outputs_check), "
-                                                       "kept in the manifest")
+    p.add_argument("--outputs-check", default="", help="the chunk job's outputs_check param, kept in the manifest so "
+                                                       "that the next plan sees a made output gone or replaced")
 
     def run(a):
         import json
