@@ -219,3 +219,20 @@ def test_snakemake_plans_a_chunk_again_when_its_output_is_gone(tmp_path):
     assert {i["name"]: i["status"] for i in items} == {"pig": "kept", "shark": "done"}
     assert shark.read_bytes() == made
     assert _files_outside_results(tmp_path) == before
+
+
+def test_a_manifest_of_the_wrong_shape_is_one_line_naming_it(tmp_path):
+    """Chunk manifests are read by the checked JSON reader: a list, or items without their fields, is refused."""
+    from tritex.runtime.batch import produced, read_manifest
+    from tritex.runtime.errors import MeshError
+
+    listed, bare = tmp_path / "listed.json", tmp_path / "bare.json"
+    listed.write_text("[1, 2]")
+    bare.write_text(json.dumps({"stage": "transfer-fmap", "items": [{"target": "t", "status": "done"}]}))
+    with pytest.raises(MeshError) as err:
+        produced([listed])
+    assert str(err.value) == f"{listed}: cannot read chunk manifest: expected a JSON object at the top level, found a list"
+    with pytest.raises(MeshError) as err:
+        read_manifest(bare)
+    assert str(err.value) == (f"{bare}: cannot read chunk manifest: expected a stage and a list of items, each with a name, "
+                              "target, status and list of outputs")

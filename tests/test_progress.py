@@ -104,7 +104,8 @@ Finished jobid: 7 (Rule: chunk)
 def test_a_chunked_run_counts_the_targets_its_transfer_chunks_finish_and_the_time_left(tmp_path):
     manifest = tmp_path / "results/chunks/transfer-fmap/0.json"
     manifest.parent.mkdir(parents=True)
-    items = [{"target": t, "status": s} for t, s in (("a", "done"), ("b", "kept"), ("c", "skipped"), ("d", "done"))]
+    items = [{"name": t, "target": t, "status": s, "outputs": [f"results/transfer/c/s/{t}.glb"]}
+             for t, s in (("a", "done"), ("b", "kept"), ("c", "skipped"), ("d", "done"))]
     manifest.write_text(json.dumps({"stage": "transfer-fmap", "items": items}))
     now = [100.0]
     progress = Progress(tmp_path, targets=10, clock=lambda: now[0])

@@ -42,6 +42,9 @@ import threading
 import time
 from pathlib import Path
 
+from tritex.runtime.errors import MeshError
+from tritex.runtime.json_file import read_json
+
 KEPT, DONE, FAILED, SKIPPED = "kept", "done", "failed", "skipped"
 KILLED = ("killed its process during an earlier run (signal or out of memory); not retried until its command, "
           "code or inputs change")
@@ -86,10 +89,22 @@ def _stamp_path(stamps: Path, name: str, suffix: str = ".json") -> Path:
 def _record(path: Path) -> dict:
     """A stamp or running marker as written; {} when there is none (or it is not one of ours)."""
     try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
+        return read_json(path, dict, "chunk stamp")
+    except MeshError:
         return {}
-    return record if isinstance(record, dict) else {}
+
+
+def read_manifest(path) -> dict:
+    """A chunk's manifest, checked (`tritex.runtime.json_file`): a stage name and items that each name
+    themselves, their target, their status and their outputs; anything else is one MeshError naming it."""
+    manifest = read_json(path, dict, "chunk manifest")
+    items = manifest.get("items")
+    fields_ok = lambda item: (isinstance(item, dict) and all(isinstance(item.get(k), str) for k in ("name", "target", "status"))  # noqa: E731
+                              and isinstance(item.get("outputs"), list) and all(isinstance(o, str) for o in item["outputs"]))
+    if not isinstance(manifest.get("stage"), str) or not isinstance(items, list) or not all(map(fields_ok, items)):
+        raise MeshError(path, "cannot read chunk manifest: expected a stage and a list of items, each with a name, "
+                              "target, status and list of outputs")
+    return manifest
 
 
 def _output_digests(outputs: list[str]) -> dict[str, str] | None:
@@ -143,7 +158,7 @@ def earlier_failures(manifests) -> dict[str, dict]:
     """Target -> the failure an earlier stage's manifest records for it (its first)."""
     out: dict[str, dict] = {}
     for path in manifests:
-        manifest = json.loads(Path(path).read_text())
+        manifest = read_manifest(path)
         for item in manifest["items"]:
             if item["status"] in (FAILED, SKIPPED):
                 out.setdefault(item["target"], {"stage": item.get("failed_stage", manifest["stage"]), "error": item["error"]})
@@ -270,13 +285,13 @@ def outputs_check(manifest_path) -> str:
     are gone or are not the bytes stamped). A stat per output, no hashing: the job compares the bytes."""
     path = Path(manifest_path)
     try:
-        manifest = json.loads(path.read_text())
+        if not os.path.lexists(path):
+            return ""
+        manifest = read_manifest(path)
         kept = str(manifest.get("outputs_check", ""))
         changed = [p for item in manifest["items"] if item["status"] in (DONE, KEPT) for p in _changed(item)]
-    except FileNotFoundError:
-        return ""
-    except (OSError, ValueError, AttributeError, KeyError, TypeError):  # not a manifest of ours: plan the job again
-        return f"unreadable manifest ({path.stat().st_mtime_ns})"
+    except (MeshError, OSError, ValueError, AttributeError, KeyError, TypeError):  # not a manifest of ours: plan the job again
+        return f"unreadable manifest ({path.lstat().st_mtime_ns})"
     if not changed:
         return kept
     digest = hashlib.sha256(repr((kept, changed)).encode()).hexdigest()[:12]
@@ -287,7 +302,7 @@ def produced(manifests) -> list[str]:
     """The outputs of every item the chunks made or kept, in manifest order."""
     out = []
     for path in manifests:
-        out += [p for item in json.loads(Path(path).read_text())["items"] if item["status"] in (DONE, KEPT) for p in item["outputs"]]
+        out += [p for item in read_manifest(path)["items"] if item["status"] in (DONE, KEPT) for p in item["outputs"]]
     return out
 
 
@@ -301,7 +316,7 @@ def collect_failures(manifests, out_csv) -> list[dict]:
 
     rows: dict[str, dict] = {}
     for path in manifests:
-        manifest = json.loads(Path(path).read_text())
+        manifest = read_manifest(path)
         for item in manifest["items"]:
             if item["status"] == FAILED:
                 rows.setdefault(item["target"], {"target": item["target"], "stage": manifest["stage"], "item": item["name"], "error": item["error"]})

@@ -12,12 +12,13 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-import json
 import time
 from collections import Counter, deque
 from pathlib import Path
 
 from tritex.runtime.atomic import open_new
+from tritex.runtime.batch import read_manifest
+from tritex.runtime.errors import MeshError
 
 JOB_START = re.compile(r"^(?:local)?(?:rule|checkpoint) (\w+):$")
 JOB_ID = re.compile(r"^\s+jobid: (\d+)$")
@@ -88,8 +89,8 @@ class Progress:
         if not (self.workdir and self.targets and TRANSFER_CHUNK.match(output)):
             return
         try:
-            items = json.loads((self.workdir / output).read_text())["items"]
-        except (OSError, ValueError, KeyError):
+            items = read_manifest(self.workdir / output)["items"]
+        except MeshError:
             return  # a progress line never stops a run
         for item in items:
             self.finished.add(item["target"])
