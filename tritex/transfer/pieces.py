@@ -15,6 +15,8 @@ of one shell may stand for a torso, arms and legs made of several).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from tritex.features.geometric import weld
@@ -124,8 +126,6 @@ def with_loose_pieces(target, vertices, faces, label, count: int):
     largest shell alone has that torso stretched over the source's head and limbs; with its pieces in
     the fit, the source's limbs pull on the target's limbs.
     """
-    import dataclasses
-
     vertices, faces = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
     if count < 2:
         return target
