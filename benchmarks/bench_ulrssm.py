@@ -203,7 +203,7 @@ def main(argv=None):
     from tritex.eval.probe import position_coded
     from tritex.features import FeatureConfig
     from tritex.features.store import read_features
-    from tritex.features.ulrssm import checkpoint_for
+    from tritex.config.settings import checkpoint_for
     from tritex.geometry.mesh_io import load_mesh
     from tritex.transfer.correspond import descriptors
     from tritex.transfer.source_asset import SourceAsset

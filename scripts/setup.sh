@@ -26,7 +26,7 @@ PYTHON=${PYTHON:-python3}
 .venv/bin/python -m pip install -q --upgrade pip
 # torch first and pinned: an unpinned or ranged torch pulls several GB of CUDA wheels.
 .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[weights,cluster,test,bench]"
+.venv/bin/python -m pip install -q -e ".[weights,cluster,test]"
 
 # Khronos glTF validator (npm), used by the tests to check exported GLBs.
 if command -v npm >/dev/null 2>&1 && [ -f tools/gltf-validate/package.json ]; then

@@ -150,7 +150,7 @@ def test_adding_a_target_reruns_only_its_chunks_new_work(per_target_and_chunked)
     chunk = chunk_of("cow", 2)
     assert chunk == chunk_of("shark", 2)  # so the chunk that reruns holds a target that must be kept
     jobs = planned_jobs(dry)
-    assert jobs["chunk"] == 9  # the nine stages of cow's chunk, and no other chunk's
+    assert jobs["chunk"] == 10  # the ten stages of cow's chunk (learned among them), and no other chunk's
     assert all(line.endswith(f"chunk={chunk}") for line in re.findall(r"wildcards: stage=[\w-]+, chunk=\d+", dry.stdout))
 
     run_snakemake(work, "--cores", "2")

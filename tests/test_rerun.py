@@ -67,6 +67,7 @@ RERUNS = {
     "bake.mode": ("vertex", TRANSFERS),
     "bake.gutter": (2, TRANSFERS),
     "bake.uv_mode": ("xatlas", TRANSFERS),
+    "correspond.learned": ("dt4d", {"learned", "correspond"}),  # new learned files, and the maps that read them
     "transfer.method": ("nn", {"transfer", "scene_transfer", "evaluate_pair", "gallery"}),  # the gallery's labels
     "transfer.compare": (["network", "nn"], {"transfer_compare", "compare_sheet", "evaluate_pair_compare", "evaluate",
                                              "gallery"}),

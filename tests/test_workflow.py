@@ -136,10 +136,10 @@ def test_end_to_end_then_config_edits(tmp_path):
     write_config(work, config)
     jobs = planned_jobs(run_snakemake(work, "-n", "--cores", "2", *cfg))
     assert "train" not in jobs and "features_augmented" not in jobs
-    for rule in ("normalize", "simplify", "features", "transfer", "transfer_compare", "correspond", "map_picture",
+    for rule in ("normalize", "simplify", "features", "learned", "transfer", "transfer_compare", "correspond", "map_picture",
                  "evaluate_pair", "evaluate_pair_compare"):
         assert jobs.get(rule) == 1, jobs
-    assert set(jobs) <= {"normalize", "simplify", "features", "triplane", "feature_picture", "transfer", "transfer_compare",
+    assert set(jobs) <= {"normalize", "simplify", "features", "learned", "triplane", "feature_picture", "transfer", "transfer_compare",
                          "correspond", "map_picture", "transfer_sheet", "compare_sheet", "evaluate_pair",
                          "evaluate_pair_compare", "evaluate", "gallery", "all"}, jobs
 

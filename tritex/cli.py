@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from tritex import __version__
-from tritex.config.settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, PRESETS
+from tritex.config.settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, LEARNED_CHECKPOINTS, PRESETS
 from tritex.transfer.methods import ALIGN_MODES, METHODS, NAMES, PALETTES
 
 LIM, AUG, FEAT, TRI, BAKE, EVAL = CPU.limits, CPU.augment, CPU.features, CPU.triplane, CPU.bake, CPU.evaluation
@@ -177,6 +177,23 @@ def _feature_picture(p):
     return run
 
 
+@command("learned", "ULRSSM's learned features at a feature file's spectral vertices, the correspondence's descriptor, HDF5")
+def _learned(p):
+    p.add_argument("features", help="the mesh's feature file (with its spectral group, the mesh the map is fitted on)")
+    p.add_argument("out", help="output HDF5 (results/learned/{checkpoint}/{asset}.h5)")
+    p.add_argument("--checkpoint", required=True, choices=LEARNED_CHECKPOINTS,
+                   help="the vendored ULRSSM checkpoint: the workflow passes the one the config's correspond: learned "
+                        "picks (auto: by the category's kind)")
+
+    def run(a):
+        from tritex.features.learned import learned_file
+
+        rows = learned_file(a.features, a.out, a.checkpoint)
+        print(f"learned features of {a.features} ({a.checkpoint}): {len(rows)} spectral vertices -> {a.out}")
+
+    return run
+
+
 @command("triplane", "project a mesh's per-vertex features onto the three orthographic planes (HDF5)")
 def _triplane(p):
     p.add_argument("features", help="HDF5 feature file (its vertices and faces are projected)")
@@ -316,17 +333,27 @@ def _correspond(p):
     p.add_argument("source_features", help="the source's feature file (with its spectral group)")
     p.add_argument("target_features", help="the target's feature file")
     p.add_argument("out", help="output map HDF5 (results/maps/{category}/{source}/{target}.h5)")
+    p.add_argument("--learned-source", help="the source's learned feature file (`tritex learned`): with --learned-target, "
+                                            "the spectral map's descriptor; without both, the feature files' axiomatic channels")
+    p.add_argument("--learned-target", help="the target's learned feature file, by the same checkpoint")
 
     def run(a):
         from tritex.transfer.correspond import write_map
+        from tritex.features.learned import read_learned_pair
         from tritex.features.store import read_features
         from tritex.transfer.fmap_field import correspondence
 
-        dense = correspondence(read_features(a.source_features), read_features(a.target_features),
-                               a.source_features, a.target_features)
+        if (a.learned_source is None) != (a.learned_target is None):
+            raise ValueError("--learned-source and --learned-target go together: give both, or neither for the axiomatic descriptor")
+        source, target = read_features(a.source_features), read_features(a.target_features)
+        learned = None
+        if a.learned_source:
+            learned = read_learned_pair(a.learned_source, a.learned_target, len(source.require_spectral(a.source_features).vertices),
+                                        len(target.require_spectral(a.target_features).vertices))
+        dense = correspondence(source, target, a.source_features, a.target_features, learned=learned)
         write_map(a.out, dense)
-        print(f"map of {a.target_features} onto {a.source_features}: start {dense.start}, "
-              f"{100 * dense.torn:.1f}% edges torn -> {a.out}")
+        print(f"map of {a.target_features} onto {a.source_features} ({'learned' if learned else 'axiomatic'} descriptor): "
+              f"start {dense.start}, {100 * dense.torn:.1f}% edges torn -> {a.out}")
 
     return run
 

@@ -111,6 +111,36 @@ class Bake:
 
 
 @dataclass(frozen=True)
+class Correspond:
+    """The spectral map's descriptor: ULRSSM's learned features (the `learned` stage) from the checkpoint the
+    category's kind picks (`auto`, `checkpoint_for`) or a named one, or `none` for the axiomatic channels of
+    the feature file (benchmarks/results/ulrssm.json: spectral map PCK@10 0.41 learned against 0.18)."""
+
+    learned: str = "auto"
+
+
+# ULRSSM's vendored checkpoints (`tritex.features.ulrssm_weights.CHECKPOINTS`), and the one per category kind,
+# the better one on the keypoint benchmark (benchmarks/results/ulrssm.json, PCK@10 of the spectral map from the
+# learned descriptors, smal against dt4d): birds 0.17 / 0.03, fish 0.27 / 0.11, humanoids 0.62 / 0.27 (dt4d's
+# WKS input cannot tell left from right), quadrupeds smal's own data (0.57).
+LEARNED_CHECKPOINTS = ("smal", "dt4d")
+LEARNED_CHOICES = ("auto", "none") + LEARNED_CHECKPOINTS
+CATEGORY_CHECKPOINT = {"quadrupeds": "smal", "humanoids": "smal", "fish": "smal", "birds": "smal"}
+DEFAULT_CHECKPOINT = "dt4d"  # frame-independent: the safe choice for a kind whose meshes may not face +Z
+
+
+def checkpoint_for(kind: str) -> str:
+    return CATEGORY_CHECKPOINT.get(kind, DEFAULT_CHECKPOINT)
+
+
+def learned_checkpoint(setting: str, kind: str) -> str | None:
+    """The checkpoint `correspond.learned` names for a category of `kind`; None for the axiomatic descriptor."""
+    if setting not in LEARNED_CHOICES:
+        raise ValueError(f"correspond.learned must be one of {', '.join(LEARNED_CHOICES)}, got {setting!r}")
+    return None if setting == "none" else checkpoint_for(kind) if setting == "auto" else setting
+
+
+@dataclass(frozen=True)
 class Transfer:
     method: str = "fmap"
     compare: tuple[str, ...] = ()
@@ -186,6 +216,7 @@ class Settings:
     model: Model = field(default_factory=Model)
     train: Train = field(default_factory=Train)
     bake: Bake = field(default_factory=Bake)
+    correspond: Correspond = field(default_factory=Correspond)
     transfer: Transfer = field(default_factory=Transfer)
     evaluation: Evaluation = field(default_factory=Evaluation)
     limits: Limits = field(default_factory=Limits)

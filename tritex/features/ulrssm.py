@@ -18,20 +18,11 @@ from tritex.features.ulrssm_weights import CHECKPOINTS, vendored_extractor
 
 MIN_VERTICES = 3000
 MAX_REFINEMENTS = 3
-# The checkpoint per category kind, the better one on the keypoint benchmark (benchmarks/results/ulrssm.json,
-# PCK@10 of the spectral map from the learned descriptors, smal against dt4d): birds 0.17 / 0.03, fish 0.27 / 0.11,
-# humanoids 0.62 / 0.27 (dt4d's WKS input cannot tell left from right), quadrupeds smal's own data (0.57).
-CATEGORY_CHECKPOINT = {"quadrupeds": "smal", "humanoids": "smal", "fish": "smal", "birds": "smal"}
-DEFAULT_CHECKPOINT = "dt4d"  # frame-independent: the safe choice for a kind whose meshes may not face +Z
 # Rows: SMAL_r's axes in tritex's canonical frame (+Y up, facing +Z, +X its left); positions map by
 # p @ SMAL_FRAME.T. SMAL_r is +Z up, facing +X, +Y its left: of the eight frames with Y or Z up, nn on the
 # keypoint benchmark's quadrupeds scored PCK@10 0.61 in it, 0.56 facing -X, 0.44-0.47 in the other six
 # (benchmarks/results/ulrssm_frames.json, `bench_ulrssm.py --frames`).
 SMAL_FRAME = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-
-
-def checkpoint_for(category: str) -> str:
-    return CATEGORY_CHECKPOINT.get(category, DEFAULT_CHECKPOINT)
 
 
 def refined(vertices, faces, min_vertices: int = MIN_VERTICES):

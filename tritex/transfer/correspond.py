@@ -5,9 +5,10 @@ lookup picks the wrong point and a regression averages. A functional map is fitt
 whole shape at once, and a texture copied through a precise map keeps the source's texels.
 
 How (the machinery is pyFM's, `pyfmaps` on PyPI):
-1. Descriptors: the configured features without the geometric backend's frame channels
-   (normals, positions), read at the spectral vertices, reduced by a PCA fitted on the source
-   when wide (diff3f's 2048 channels).
+1. Descriptors: ULRSSM's learned features at the spectral vertices (`tritex.features.learned`, the
+   `correspond.learned` setting), or with `none` the configured features without the geometric
+   backend's frame channels (normals, positions) read there; either reduced by a PCA fitted on the
+   source when wide (256 learned channels, diff3f's 2048).
 2. A functional map of size `k_init` from descriptor preservation, commutativity with the
    Laplacian and with the descriptors, and the orientation-preserving term (Ren et al. 2018),
    which stops left/right flips on symmetric shapes.
@@ -381,9 +382,14 @@ def snapped(target: Spectral, reg, intrinsic: np.ndarray, settings: "MapSettings
 
 def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_desc: np.ndarray,
             source_mesh: tuple[np.ndarray, np.ndarray], target_mesh: tuple[np.ndarray, np.ndarray],
-            settings: MapSettings = MapSettings()) -> DenseMap:
+            settings: MapSettings = MapSettings(), learned: tuple[np.ndarray, np.ndarray] | None = None) -> DenseMap:
     """The dense map target -> source; see the module docstring. `source_mesh` and `target_mesh` are
-    the feature meshes (vertices, faces), every piece of them."""
+    the feature meshes (vertices, faces), every piece of them. `learned`: the learned rows at the source's and
+    the target's spectral vertices (`tritex.features.learned`), when they are the descriptors; checked here
+    to fit the spectral meshes."""
+    if learned is not None and (len(learned[0]), len(learned[1])) != (len(source.vertices), len(target.vertices)):
+        raise ValueError(f"learned rows ({len(learned[0])}, {len(learned[1])}) do not fit the spectral meshes "
+                         f"({len(source.vertices)}, {len(target.vertices)} vertices)")
     fm, p2p = functional_map(source, source_desc, target, target_desc, settings)
     face, bary = precise_map(source, target, fm, p2p)
     points = np.einsum("nk,nkd->nd", bary, source.vertices[source.faces[face]])

@@ -10,8 +10,11 @@ from tritex.runtime.errors import MeshError, warn
 from tritex.transfer.source_asset import SourceAsset
 
 
-def correspondence(source: FeatureFile, target: FeatureFile, source_path="<source>", target_path="<target>", settings=None):
-    """The dense map of `target` onto `source` from their feature files (`tritex.transfer.correspond`)."""
+def correspondence(source: FeatureFile, target: FeatureFile, source_path="<source>", target_path="<target>", settings=None,
+                   learned: tuple[np.ndarray, np.ndarray] | None = None):
+    """The dense map of `target` onto `source` from their feature files (`tritex.transfer.correspond`).
+    `learned` (the source's and the target's rows at their spectral vertices, `tritex.features.learned`) is
+    the spectral map's descriptor in place of the files' axiomatic channels."""
     from tritex.transfer.correspond import MapSettings, descriptors, fit_map, unmappable
 
     for key in ("backend", "config_hash"):
@@ -23,9 +26,12 @@ def correspondence(source: FeatureFile, target: FeatureFile, source_path="<sourc
         problem = unmappable(spectral.coverage, spectral.shells)
         if problem:  # found before minutes of fitting, and before a collapsed alignment fails without a name
             raise MeshError(path, problem)
-    dense = fit_map(src_spec, descriptors(source.features, source.channels, src_spec),
-                    tgt_spec, descriptors(target.features, target.channels, tgt_spec),
-                    (source.vertices, source.faces), (target.vertices, target.faces), settings or MapSettings())
+    if learned is None:
+        src_desc, tgt_desc = (descriptors(f.features, f.channels, spec) for f, spec in ((source, src_spec), (target, tgt_spec)))
+    else:
+        src_desc, tgt_desc = learned
+    dense = fit_map(src_spec, src_desc, tgt_spec, tgt_desc, (source.vertices, source.faces), (target.vertices, target.faces),
+                    settings or MapSettings(), learned)
     for w in dense.warnings:
         warn(f"{target_path}: {w}")
     return dense

@@ -16,6 +16,11 @@ def _targets(chunk, shown=False):
     return [t for t in CHUNK_TARGETS.get(chunk, []) if not shown or t in SHOWN_TARGETS]
 
 
+def _learned(chunk):
+    """(checkpoint, target) of the learned files a chunk's maps read: a target of two kinds may need two."""
+    return sorted({(LEARNED[c], t) for c, _, t in _pairs(chunk) if LEARNED[c]})
+
+
 def _chunk_stages():
     stages = [
         ChunkStage("normalize", "normalize", lambda k: [asset_normalize_item(t) for t in _targets(k)], [], 2000, 0.5),
@@ -25,9 +30,12 @@ def _chunk_stages():
         ChunkStage("feature_picture", "feature-picture", lambda k: [feature_picture_item(t) for t in _targets(k, shown=True)],
                    ["features"], 2000, 0.5),
     ]
+    if NEEDS_MAP and any(LEARNED.values()):
+        stages.append(ChunkStage("learned", "learned", lambda k: [learned_item(*ct) for ct in _learned(k)], ["features"], 3000, 0.5))
     if NEEDS_MAP:
         stages += [
-            ChunkStage("correspond", "correspond", lambda k: [correspond_item(*p) for p in _pairs(k)], ["features"], 3000, 2),
+            ChunkStage("correspond", "correspond", lambda k: [correspond_item(*p) for p in _pairs(k)],
+                       ["features"] + (["learned"] if any(LEARNED.values()) else []), 3000, 2),
             ChunkStage("map_picture", "map-picture", lambda k: [map_picture_item(*p) for p in _pairs(k, shown=True)],
                        ["normalize", "features", "correspond"], 2000, 0.5),
         ]

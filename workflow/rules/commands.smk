@@ -79,10 +79,23 @@ def feature_picture_item(asset):
     return _item(asset, asset, ["feature-picture", features, out], [features], [out])
 
 
+def learned_path(checkpoint, asset):
+    return f"results/learned/{checkpoint}/{asset}.h5"
+
+
+def learned_item(checkpoint, asset):
+    """An asset's learned features by one ULRSSM checkpoint (its own folder: an asset of two categories may need two)."""
+    features, out = f"results/features/{asset}.h5", learned_path(checkpoint, asset)
+    return _item(asset, asset, ["learned", features, out, "--checkpoint", checkpoint], [features], [out])
+
+
 def correspond_item(category, source, target):
+    """The map, from the learned files of the category's checkpoint (`LEARNED`) or, without one, the axiomatic channels."""
     files = [f"results/features/{source}.h5", f"results/features/{target}.h5"]
+    learned = [learned_path(LEARNED[category], a) for a in (source, target)] if LEARNED[category] else []
     out = f"results/maps/{category}/{source}/{target}.h5"
-    return _item(f"{category}/{source}/{target}", target, ["correspond", *files, out], files, [out])
+    argv = ["correspond", *files, out] + (["--learned-source", learned[0], "--learned-target", learned[1]] if learned else [])
+    return _item(f"{category}/{source}/{target}", target, argv, files + learned, [out])
 
 
 def map_picture_item(category, source, target):

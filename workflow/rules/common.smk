@@ -12,7 +12,7 @@ from tritex.runtime.codeversion import code_versions
 from tritex.runtime.errors import ConfigError
 from tritex.config.loading import NAME, asset_table, load_yaml, resolve, validate
 from tritex.scene.assignment import scene_assignments, unmatched_scene_globs
-from tritex.config.settings import uses_views, weight_keys
+from tritex.config.settings import LEARNED_CHECKPOINTS, learned_checkpoint, uses_views, weight_keys
 from tritex.model.heads import HEADS
 from tritex.runtime.batch import chunk_count, chunk_of, outputs_check
 from tritex.transfer.methods import METHODS
@@ -77,6 +77,9 @@ NEEDS_MAP = any(METHODS[m].uses_map(ALIGN) for m in METHODS_RUN)
 PAIRS = [(c, s) for c, spec in CATEGORIES.items() for s in sorted(spec["sources"])]
 MODELS = PAIRS if NEEDS_MODEL else []
 TRANSFERS = [(c, s, t) for c, s in PAIRS for t in sorted(CATEGORIES[c].get("targets") or {})]
+# The correspondence's descriptor per category (`correspond.learned`): the ULRSSM checkpoint for its kind (its
+# `kind`, else its name), whose learned files (rule learned) correspond reads, or None for the axiomatic channels.
+LEARNED = {c: learned_checkpoint(CFG["correspond"]["learned"], spec.get("kind", c)) for c, spec in CATEGORIES.items()}
 ON_GPU = PRESET == "paper"
 
 
@@ -182,6 +185,7 @@ wildcard_constraints:
     k=r"\d+",
     method="|".join(METHODS),
     uid=r"[0-9a-f]{32}",
+    checkpoint=_names_regex(LEARNED_CHECKPOINTS),
 
 
 def asset_file(wildcards):

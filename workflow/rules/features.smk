@@ -1,4 +1,5 @@
-# Semantic features per vertex (HDF5), their PCA picture, and the per-asset triplane.
+# Semantic features per vertex (HDF5), the learned features the correspondence reads, their PCA picture, and the
+# per-asset triplane.
 
 
 rule features:
@@ -33,6 +34,28 @@ use rule features as features_augmented with:
         "results/logs/features/augmented/{source}/{k}.log",
     benchmark:
         "results/benchmarks/features/augmented/{source}/{k}.tsv"
+
+
+rule learned:
+    input:
+        "results/features/{asset}.h5",
+    output:
+        "results/learned/{checkpoint}/{asset}.h5",
+    params:
+        command=lambda wildcards: command(learned_item(wildcards.checkpoint, wildcards.asset), "learned"),
+        version=CODE_VERSION["learned"],
+    log:
+        "results/logs/learned/{checkpoint}/{asset}.log",
+    benchmark:
+        "results/benchmarks/learned/{checkpoint}/{asset}.tsv"
+    threads: 1
+    resources:
+        mem_mb=lambda wildcards, attempt: 3000 * attempt,
+        runtime=10,
+    conda:
+        "../../envs/tritex.yaml"
+    shell:
+        "tritex learned {params.command} --threads {threads} > {log:q} 2>&1"
 
 
 rule feature_picture:

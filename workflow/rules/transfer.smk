@@ -3,8 +3,7 @@
 
 rule correspond:
     input:
-        source="results/features/{source}.h5",
-        target="results/features/{target}.h5",
+        lambda wildcards: correspond_item(wildcards.category, wildcards.source, wildcards.target)["inputs"],
     output:
         "results/maps/{category}/{source}/{target}.h5",
     params:

@@ -40,6 +40,7 @@ properties:
       properties:
         sources: {$ref: "#/$defs/asset_map"}
         targets: {$ref: "#/$defs/asset_map"}
+        kind: {$ref: "#/$defs/name", description: "what the category holds (quadrupeds, humanoids, fish, birds, ...), which picks correspond.learned's auto checkpoint; default: the category's name"}
   assets:
     type: object
     description: optional per-asset overrides
@@ -141,6 +142,14 @@ properties:
       mode: {type: string, enum: [texture, vertex]}
       gutter: {type: integer, minimum: 0}
       uv_mode: {type: string, enum: [auto, own, xatlas]}
+  correspond:
+    type: object
+    additionalProperties: false
+    properties:
+      learned:
+        type: string
+        enum: [auto, none, smal, dt4d]
+        description: "the spectral map's descriptor: ULRSSM's learned features from the checkpoint of the category's kind (auto), from a named checkpoint (smal, dt4d), or none for the feature file's axiomatic channels"
   transfer:
     type: object
     additionalProperties: false
