@@ -111,7 +111,7 @@ def test_correspond_refuses_learned_files_of_other_meshes_naming_them(fish):
     assert alone.returncode == 1 and "go together" in alone.stderr and not (fish / "alone.h5").exists()
 
 
-@pytest.mark.slow  # 34 s on the shared 2-core Xeon: two maps fitted in two processes
+@pytest.mark.slow  # 34-45 s on the shared 2-core Xeon: two maps fitted in two processes
 def test_correspond_maps_from_learned_files_or_the_axiomatic_channels(fish):
     learned = correspond(fish, fish / "learned.h5", "--learned-source", fish / "smal" / "clownfish.h5",
                          "--learned-target", fish / "smal" / "shark.h5")
@@ -142,7 +142,7 @@ def test_the_workflow_plans_the_learned_files_of_the_setting(tmp_path):
     assert "learned" not in planned_jobs(dry) and "--learned" not in shell_commands(dry, "correspond")[0]
 
 
-@pytest.mark.slow  # about a minute: the fmap chain of one pair runs before the dry run
+@pytest.mark.slow  # 142 s on the shared 2-core Xeon (load 5): the fmap chain of one pair runs before the dry runs
 def test_a_changed_checkpoint_reruns_the_learned_correspond_and_transfer_jobs(tmp_path):
     config = tiny_project(tmp_path, scene=False) | {"transfer": {"compare": []}}
     write_config(tmp_path, config)
@@ -155,3 +155,18 @@ def test_a_changed_checkpoint_reruns_the_learned_correspond_and_transfer_jobs(tm
     assert planned_jobs(dry) == {"learned": 2, "correspond": 1, "transfer": 1}, dry.stdout[-3000:]
     write_config(tmp_path, config | {"correspond": {"learned": "none"}})
     assert planned_jobs(run_snakemake(tmp_path, "-n", "--cores", "2", transfer)) == {"correspond": 1, "transfer": 1}
+
+
+def test_the_settings_offer_the_vendored_checkpoints_and_the_schema_agrees():
+    import yaml
+
+    from tritex.config.loading import SCHEMA_PATH
+    from tritex.config.settings import CATEGORY_CHECKPOINT, LEARNED_CHECKPOINTS, LEARNED_CHOICES, learned_checkpoint
+
+    schema = yaml.safe_load(open(SCHEMA_PATH))["properties"]
+    assert LEARNED_CHECKPOINTS == tuple(CHECKPOINTS) and set(CATEGORY_CHECKPOINT.values()) <= set(CHECKPOINTS)
+    assert schema["correspond"]["properties"]["learned"]["enum"] == list(LEARNED_CHOICES)
+    assert [learned_checkpoint(s, "quadrupeds") for s in LEARNED_CHOICES] == [CATEGORY_CHECKPOINT["quadrupeds"], None, "smal", "dt4d"]
+    assert learned_checkpoint("auto", "robots") == "dt4d"
+    with pytest.raises(ValueError, match="correspond.learned must be one of"):
+        learned_checkpoint("faust", "fish")

@@ -15,7 +15,8 @@ def operators(vertices, faces, k: int) -> dict:
 
     def sparse(m):
         m = m.tocoo()
-        return torch.sparse_coo_tensor(np.vstack([m.row, m.col]), m.data.astype(np.float32), m.shape).coalesce()
+        return torch.sparse_coo_tensor(np.vstack([m.row, m.col]), m.data.astype(np.float32), m.shape,
+                                       check_invariants=False).coalesce()  # scipy's COO is valid; saying so stops torch's warning
 
     mesh = TriangleMesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
     laplacian, mass = mesh.laplacian.find()

@@ -31,7 +31,7 @@ def _chunk_stages():
                    ["features"], 2000, 0.5),
     ]
     if NEEDS_MAP and any(LEARNED.values()):
-        stages.append(ChunkStage("learned", "learned", lambda k: [learned_item(*ct) for ct in _learned(k)], ["features"], 3000, 0.5))
+        stages.append(ChunkStage("learned", "learned", lambda k: [learned_item(*ct) for ct in _learned(k)], ["features"], 2000, 0.5))
     if NEEDS_MAP:
         stages += [
             ChunkStage("correspond", "correspond", lambda k: [correspond_item(*p) for p in _pairs(k)],

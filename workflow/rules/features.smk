@@ -50,7 +50,7 @@ rule learned:
         "results/benchmarks/learned/{checkpoint}/{asset}.tsv"
     threads: 1
     resources:
-        mem_mb=lambda wildcards, attempt: 3000 * attempt,
+        mem_mb=lambda wildcards, attempt: 2000 * attempt,  # 0.47-0.57 GB max RSS on the demo's meshes
         runtime=10,
     conda:
         "../../envs/tritex.yaml"
