@@ -111,7 +111,7 @@ def test_correspond_refuses_learned_files_of_other_meshes_naming_them(fish):
     assert alone.returncode == 1 and "go together" in alone.stderr and not (fish / "alone.h5").exists()
 
 
-@pytest.mark.slow  # 34-45 s on the shared 2-core Xeon: two maps fitted in two processes
+@pytest.mark.slow  # 90 s on the shared 2-core Xeon (load 5): two maps, each fitted in its own process, and a transfer
 def test_correspond_maps_from_learned_files_or_the_axiomatic_channels(fish):
     learned = correspond(fish, fish / "learned.h5", "--learned-source", fish / "smal" / "clownfish.h5",
                          "--learned-target", fish / "smal" / "shark.h5")
@@ -121,6 +121,14 @@ def test_correspond_maps_from_learned_files_or_the_axiomatic_channels(fish):
     n = spectral_vertices(fish / "shark.h5")
     maps = [read_map(fish / f"{kind}.h5", n) for kind in ("learned", "axiomatic")]
     assert not np.allclose(maps[0].fmap, maps[1].fmap)  # another descriptor, another spectral map
+    # a transfer that computes its map (a scene's part) reads the same files, and writes the map it fitted
+    transfer = subprocess.run([sys.executable, "-m", "tritex.cli", "transfer", fish / "clownfish.glb", fish / "shark.glb",
+                               fish / "shark.out.glb", "--features", fish / "shark.h5", "--frame", fish / "shark.json",
+                               "--method", "fmap", "--source-features", fish / "clownfish.h5", "--map-out", fish / "again.h5",
+                               "--learned-source", fish / "smal" / "clownfish.h5", "--learned-target", fish / "smal" / "shark.h5",
+                               "--bake-size", "64", "--threads", "1"], env=tool_env(), capture_output=True, text=True, cwd=REPO)
+    assert transfer.returncode == 0, transfer.stderr
+    np.testing.assert_allclose(read_map(fish / "again.h5", n).fmap, maps[0].fmap)
 
 
 def shell_commands(proc, rule: str) -> list[str]:
@@ -170,3 +178,17 @@ def test_the_settings_offer_the_vendored_checkpoints_and_the_schema_agrees():
     assert learned_checkpoint("auto", "robots") == "dt4d"
     with pytest.raises(ValueError, match="correspond.learned must be one of"):
         learned_checkpoint("faust", "fish")
+
+
+def test_tritex_run_names_its_kind_and_the_schema_checks_it(tmp_path):
+    from tritex.config.loading import validate
+    from tritex.oneshot import CATEGORY, oneshot_config
+    from tritex.runtime.errors import ConfigError
+
+    config = oneshot_config(tmp_path / "spot.glb", [tmp_path / "cow.glb"], "fmap", "cpu", "quadrupeds")
+    assert config["categories"][CATEGORY]["kind"] == "quadrupeds"
+    validate(config)
+    assert "kind" not in oneshot_config(tmp_path / "spot.glb", [tmp_path / "cow.glb"], "fmap", "cpu")["categories"][CATEGORY]
+    config["categories"][CATEGORY]["kind"] = "four/legs"
+    with pytest.raises(ConfigError, match="kind"):
+        validate(config)

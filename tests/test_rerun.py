@@ -67,7 +67,8 @@ RERUNS = {
     "bake.mode": ("vertex", TRANSFERS),
     "bake.gutter": (2, TRANSFERS),
     "bake.uv_mode": ("xatlas", TRANSFERS),
-    "correspond.learned": ("dt4d", {"learned", "correspond"}),  # new learned files, and the maps that read them
+    "correspond.learned": ("dt4d", {"learned", "correspond", "scene_learned", "scene_transfer"}),  # new learned files, and
+    # the maps that read them: the pairs' own, and those the scene's parts compute in their transfer
     "transfer.method": ("nn", {"transfer", "scene_transfer", "evaluate_pair", "gallery"}),  # the gallery's labels
     "transfer.compare": (["network", "nn"], {"transfer_compare", "compare_sheet", "evaluate_pair_compare", "evaluate",
                                              "gallery"}),

@@ -277,6 +277,9 @@ def _transfer(p):
                         f"transfer.align, default: the preset's ({CPU.transfer.align} for cpu) when --source-features is given, else none")
     p.add_argument("--map", dest="map_in", help="a saved correspondence (`tritex correspond`) to use instead of computing one")
     p.add_argument("--map-out", help="save the correspondence computed here (prepared targets)")
+    p.add_argument("--learned-source", help="the source's learned feature file (`tritex learned`): with --learned-target, the "
+                                            "descriptor of a correspondence computed here (prepared targets); else the axiomatic one")
+    p.add_argument("--learned-target", help="the target's learned feature file, by the same checkpoint")
     p.add_argument("--palette", choices=PALETTES,
                    help="source: snap the network's colours to a flat-coloured source's own colours; none: keep them "
                         f"as regressed (transfer.palette, default: the preset's, {CPU.transfer.palette} for cpu)")
@@ -314,11 +317,14 @@ def _transfer(p):
             raise ValueError("--align auto needs the source's files (--source-mesh with a checkpoint, and --source-features)")
         settings = Bake(mode=a.bake_mode, size=a.bake_size, gutter=a.gutter, uv_mode=a.uv_mode)
         a.palette = a.palette or preset["palette"]
+        learned = (a.learned_source, a.learned_target) if a.learned_source or a.learned_target else None
+        if learned and not (all(learned) and a.features):
+            raise ValueError("--learned-source and --learned-target go together, with a prepared target (--features)")
         if a.features:
             if a.also:
                 raise ValueError("--also works with raw targets only; prepared targets run one per call")
             transfer_one(model, a.target, a.features, a.frame, a.out, a.method, settings, a.palette, source, align,
-                         a.map_in, a.map_out)
+                         a.map_in, a.map_out, learned=learned)
             print(f"transferred {a.model} onto {a.target} ({a.method}) -> {a.out}")
             return
         for target, out in [(a.target, a.out), *a.also]:
@@ -385,13 +391,15 @@ def _run(p):
     p.add_argument("--method", choices=NAMES,
                    help=f"colour field (transfer.method; default: the preset's, {CPU.transfer.method} for cpu)")
     p.add_argument("--preset", default=DEFAULT_PRESET, choices=list(PRESETS), help=f"(default {DEFAULT_PRESET})")
+    p.add_argument("--kind", help="what the source and targets are (quadrupeds, humanoids, fish, birds, ...): picks the learned "
+                                  "checkpoint of correspond: learned auto (default: none given, an unknown kind: dt4d)")
     p.add_argument("--cores", type=int, default=2, help="CPU cores for the Snakemake run")
     p.add_argument("--settings", default="{}", help='JSON of config sections to override, e.g. \'{"train": {"steps": 500}}\'')
 
     def run(a):
         from tritex.oneshot import run as run_oneshot
 
-        for path in run_oneshot(a.source, a.target, a.out, a.method, a.preset, a.cores, overrides=_settings(a.settings)):
+        for path in run_oneshot(a.source, a.target, a.out, a.method, a.preset, a.cores, overrides=_settings(a.settings), kind=a.kind):
             print(path)
 
     return run

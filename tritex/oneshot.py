@@ -33,7 +33,9 @@ def asset_name(path: Path) -> str:
     return name if re.match(r"^[A-Za-z0-9]", name) else f"a{name}"
 
 
-def oneshot_config(source: Path, targets: list[Path], method: str, preset: str) -> dict:
+def oneshot_config(source: Path, targets: list[Path], method: str, preset: str, kind: str | None = None) -> dict:
+    """The run's config: one category of the source and its targets, of `kind` when given (it picks the
+    learned checkpoint, `correspond.learned`; else the kind is the category's name, unknown to the table)."""
     src_name = asset_name(source)
     names: dict[str, Path] = {}
     for t in targets:
@@ -45,7 +47,8 @@ def oneshot_config(source: Path, targets: list[Path], method: str, preset: str) 
         names[name] = t
     return {
         "preset": preset,
-        "categories": {CATEGORY: {"sources": {src_name: str(source)}, "targets": {n: str(p) for n, p in names.items()}}},
+        "categories": {CATEGORY: {"sources": {src_name: str(source)}, "targets": {n: str(p) for n, p in names.items()},
+                                  **({"kind": kind} if kind else {})}},
         **({"transfer": {"method": method}} if method else {}),
     }
 
@@ -143,7 +146,7 @@ def check_targets_mappable(targets: list[Path], resolved: dict) -> None:
 
 
 def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAULT_PRESET, cores: int = 2, extra_args=(),
-        overrides: dict | None = None) -> list[Path]:
+        overrides: dict | None = None, kind: str | None = None) -> list[Path]:
     """Check everything, take DIR's lock, then write DIR/tritex-run.yaml and run the workflow in DIR on that config alone.
 
     Nothing is created before the config is valid and no result can replace an input
@@ -164,7 +167,7 @@ def run(source, targets, out_dir, method: str | None = None, preset: str = DEFAU
     check_no_braces(out_dir, "--out")  # Snakemake's --directory: 'o{1}' fails in a regular expression
     if not SNAKEFILE.is_file():
         raise ConfigError(f"{SNAKEFILE}: the workflow is not next to the package; run tritex from its repository checkout")
-    config = oneshot_config(source, targets, method, preset)
+    config = oneshot_config(source, targets, method, preset, kind)
     for key in overrides or {}:
         if key in ("categories", "preset"):
             raise ConfigError(f"--settings may not set {key!r}; use --source/--target/--preset")

@@ -71,11 +71,13 @@ def transfer_one(
     map_h5=None,
     map_out=None,
     label=None,
+    learned=None,
 ) -> Mesh:
     """Colour one prepared target and write it as GLB in the target's original frame.
 
     `source` (the prepared source) serves nn without a model, fmap, and `align="auto"`;
-    `map_h5` is a saved correspondence (else it is computed when needed), `map_out` saves it.
+    `map_h5` is a saved correspondence (else it is computed when needed, from the source's and the target's
+    learned feature files `learned` when given, `tritex.features.learned`), `map_out` saves it.
     `label` is the file messages name (default `features_h5`; a raw target's own file, whose
     features live in a temporary folder).
     """
@@ -99,7 +101,12 @@ def transfer_one(
         if problem:  # only aligning: the transfer goes on in the target's own frame
             no_map = f"cannot align: {problem}"
         else:
-            dense = correspondence(source.features, features, source.path, label)
+            rows = None
+            if learned:
+                from tritex.features.learned import read_learned_pair
+
+                rows = read_learned_pair(*learned, len(source.features.spectral.vertices), len(features.spectral.vertices))
+            dense = correspondence(source.features, features, source.path, label, learned=rows)
     if map_out and dense is not None:
         from tritex.transfer.correspond import write_map
 

@@ -83,10 +83,19 @@ def learned_path(checkpoint, asset):
     return f"results/learned/{checkpoint}/{asset}.h5"
 
 
-def learned_item(checkpoint, asset):
-    """An asset's learned features by one ULRSSM checkpoint (its own folder: an asset of two categories may need two)."""
-    features, out = f"results/features/{asset}.h5", learned_path(checkpoint, asset)
-    return _item(asset, asset, ["learned", features, out, "--checkpoint", checkpoint], [features], [out])
+def learned_item(checkpoint, asset, name=None, features=None, out=None):
+    """An asset's learned features by one ULRSSM checkpoint (its own folder: an asset of two categories may need
+    two), or a scene part's (`name`, its features and output)."""
+    features, out = features or f"results/features/{asset}.h5", out or learned_path(checkpoint, asset)
+    return _item(name or asset, name or asset, ["learned", features, out, "--checkpoint", checkpoint], [features], [out])
+
+
+def learned_wildcards_item(wildcards):
+    """An asset's learned features, or a scene part's (wildcards scene, part)."""
+    if "part" not in wildcards.keys():
+        return learned_item(wildcards.checkpoint, wildcards.asset)
+    base, name = _part(wildcards)
+    return learned_item(wildcards.checkpoint, None, name, f"{base}/features.h5", f"{base}/learned/{wildcards.checkpoint}.h5")
 
 
 def correspond_item(category, source, target):
@@ -105,11 +114,12 @@ def map_picture_item(category, source, target):
     return _item(f"{category}/{source}/{target}", target, ["map-picture", *files, out], files, [out])
 
 
-def transfer_command(method, category, source, name, target, prepared, out, map_file=None):
+def transfer_command(method, category, source, name, target, prepared, out, map_file=None, learned_target=None):
     """One transfer onto `prepared` (the target's folder prefix: .glb, .json and features path), with the
     model, the source's files or the map its method needs (`tritex.transfer.methods`) and its method's
-    settings (only a head that regresses colours snaps). Without `map_file` an fmap transfer computes
-    the correspondence itself."""
+    settings (only a head that regresses colours snaps). Without `map_file` a transfer that uses a map
+    computes the correspondence itself, from the source's and `learned_target` learned files when the
+    category has a checkpoint (`LEARNED`)."""
     m = METHODS[method]
     mesh, frame, features = prepared
     model, source_mesh, source_features = f"results/models/{category}/{source}.pt", f"results/normalized/{source}.glb", f"results/features/{source}.h5"
@@ -124,6 +134,10 @@ def transfer_command(method, category, source, name, target, prepared, out, map_
     if map_file:
         inputs.append(map_file)
         argv += ["--map", map_file]
+    elif m.uses_map(ALIGN) and LEARNED[category]:
+        learned = [learned_path(LEARNED[category], source), learned_target]
+        inputs += learned
+        argv += ["--learned-source", learned[0], "--learned-target", learned[1]]
     return _item(name, target, argv + shlex.split(BAKE_ARGS), inputs, [out])
 
 
@@ -140,7 +154,8 @@ def transfer_wildcards_item(wildcards):
         base, name = _part(wildcards)
         category, source = scene_part_model(wildcards)
         prepared = (f"{base}/normalized.glb", f"{base}/normalized.json", f"{base}/features.h5")
-        return transfer_command(METHOD, category, source, name, name, prepared, f"{base}/textured.glb")
+        return transfer_command(METHOD, category, source, name, name, prepared, f"{base}/textured.glb",
+                                learned_target=f"{base}/learned/{LEARNED[category]}.h5")
     check_model(wildcards)
     return transfer_item(wildcards.get("method", METHOD), wildcards.category, wildcards.source, wildcards.target)
 

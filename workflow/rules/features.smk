@@ -42,7 +42,7 @@ rule learned:
     output:
         "results/learned/{checkpoint}/{asset}.h5",
     params:
-        command=lambda wildcards: command(learned_item(wildcards.checkpoint, wildcards.asset), "learned"),
+        command=lambda wildcards: command(learned_wildcards_item(wildcards), "learned"),
         version=CODE_VERSION["learned"],
     log:
         "results/logs/learned/{checkpoint}/{asset}.log",

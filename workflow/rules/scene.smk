@@ -82,6 +82,17 @@ use rule features as scene_features with:
         "results/benchmarks/scene_features/{scene}/{part}.tsv"
 
 
+use rule learned as scene_learned with:
+    input:
+        "results/scenes/{scene}/parts/{part}/features.h5",
+    output:
+        "results/scenes/{scene}/parts/{part}/learned/{checkpoint}.h5",
+    log:
+        "results/logs/scene_learned/{scene}/{part}/{checkpoint}.log",
+    benchmark:
+        "results/benchmarks/scene_learned/{scene}/{part}/{checkpoint}.tsv"
+
+
 use rule transfer as scene_transfer with:
     input:
         lambda wildcards: transfer_wildcards_item(wildcards)["inputs"],
