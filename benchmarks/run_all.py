@@ -79,6 +79,8 @@ BENCHMARKS = {
                ["--quick"], ["--fmap-pairs", "12", "--both", "fish", "birds", "humanoids"], False, False),
     "ulrssm_frames": ("bench_ulrssm.py", "ULRSSM smal: nn in each candidate frame (quadrupeds)", ["--quick", "--frames"],
                       ["--frames"], False, False),
+    "network_learned": ("bench_network_learned.py", "The TriTex network on ULRSSM's learned features against nn on them and fmap",
+                        ["--quick"], [], False, False),
     "appearance_loss": ("bench_appearance_loss.py", "Appearance loss (L_app) choice",
                         ["--meshes", "fish3", "--steps", "5"], ["--meshes", "fish3", "--steps", "600"], False, False),
     "train_step": ("bench_train_step.py", "One training step at the paper preset's sizes",
@@ -89,7 +91,7 @@ BENCHMARKS = {
     "demo": ("bench_demo.py", "The demo from a fresh work folder (snakemake --cores 2)", ["--quick"], [], False, False),
 }
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
-OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "learned_descriptor", "fmap_speed", "ulrssm", "ulrssm_frames", "demo", "train_profile", "train_load", "ablation_heads")
+OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "learned_descriptor", "fmap_speed", "ulrssm", "ulrssm_frames", "network_learned", "demo", "train_profile", "train_load", "ablation_heads")
 QUALITY = {"quality": Path("quality") / "quality.md", "quality_source_point": Path("quality") / "source_point" / "quality.md"}
 # The others only print their report (saved here as <name>.md); each writes its results file where
 # TRITEX_BENCH_RESULTS names the folder (`reporting.print_report`), which run_all sets for them in full mode too.
