@@ -192,3 +192,20 @@ def test_tritex_run_names_its_kind_and_the_schema_checks_it(tmp_path):
     config["categories"][CATEGORY]["kind"] = "four/legs"
     with pytest.raises(ConfigError, match="kind"):
         validate(config)
+
+
+def test_the_learned_rules_version_follows_the_backends_code(tmp_path):
+    import shutil
+
+    from tritex.runtime.codeversion import code_versions
+
+    root = tmp_path / "tritex"
+    shutil.copytree(REPO / "tritex", root, ignore=shutil.ignore_patterns("__pycache__", "*.pth"))
+    before = code_versions(root)
+    with open(root / "features" / "ulrssm_operators.py", "a") as fh:
+        fh.write("\n# a change\n")
+    after = code_versions(root)
+    changed = {name for name in before if before[name] != after[name]}
+    # correspond and transfer read learned files through tritex.features.learned, which imports the backend in the
+    # function that makes them: their versions follow too (they would rerun anyway, on the new learned files)
+    assert changed == {"learned", "correspond", "transfer"}, changed
