@@ -380,6 +380,14 @@ def snapped(target: Spectral, reg, intrinsic: np.ndarray, settings: "MapSettings
     return reg.displacement + np.where(agree[:, None], intrinsic - moved, 0.0)
 
 
+def nearest_rows_of(points: np.ndarray, rows: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """`rows` (one per point) read at each query point's nearest point: the spectral vertices' learned
+    features carried to the loose pieces the registration appends."""
+    from scipy.spatial import cKDTree
+
+    return np.asarray(rows, np.float64)[cKDTree(points).query(query)[1]]
+
+
 def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_desc: np.ndarray,
             source_mesh: tuple[np.ndarray, np.ndarray], target_mesh: tuple[np.ndarray, np.ndarray],
             settings: MapSettings = MapSettings(), learned: tuple[np.ndarray, np.ndarray] | None = None) -> DenseMap:
@@ -398,11 +406,14 @@ def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_
     t_vertices, t_faces = (np.asarray(a) for a in target_mesh)
     source_tips = source.vertices[tips(source.vertices, source.faces, settings.register.tip_radius)]
     target_tips = tips(target.vertices, target.faces, settings.register.tip_radius)
-    onto = source_surface(s_vertices, s_faces, settings.register)  # the same for every start
+    by_feature = learned is not None and settings.register.feature_weight > 0
+    onto = source_surface(s_vertices, s_faces, settings.register,  # the same for every start
+                          (source.vertices, learned[0]) if by_feature else None)
     t_label, n_t = piece_labels(t_vertices, t_faces)
     whole = with_loose_pieces(target, t_vertices, t_faces, t_label, n_t) if settings.register_pieces and n_t <= MAX_PIECES else target
+    target_features = nearest_rows_of(target.vertices, learned[1], whole.vertices) if by_feature else None
     runs = {name: register(whole, onto, STARTS[name](s_vertices, t_vertices, intrinsic), settings.register,
-                           source_tips, target_tips, points) for name in settings.starts}
+                           source_tips, target_tips, points, target_features) for name in settings.starts}
     start = min(runs, key=lambda name: runs[name].energy)
     reg = dataclasses.replace(runs[start], displacement=runs[start].displacement[: len(target.vertices)])  # the body's
     displacement = snapped(target, reg, points, settings)

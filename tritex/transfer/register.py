@@ -58,6 +58,12 @@ class RegisterSettings:
     # keypoint benchmark's birds gained (part score 0.568 -> 0.585, PCK@10 0.63 -> 0.77), humanoids lost (PCK@10 0.72 -> 0.70
     # on 22 pairs) and 8 quadruped pairs held their part score (0.802) but lost PCK@5 (0.72 -> 0.66).
     rigid_weight: float = 0.0
+    # Feature-aware pairing from learned per-vertex features (`register(target_features=...)`): in the first `feature_stages`
+    # stages each point pairs with the one of its `feature_candidates` nearest partners that minimises distance plus
+    # `feature_weight` * (1 - cosine of their features); 0: geometry alone.
+    feature_weight: float = 0.0
+    feature_stages: int = 4
+    feature_candidates: int = 24
 
 
 @dataclass
@@ -189,6 +195,21 @@ def _rigid_edges(rel, current, edges, affine):
     return 0.5 * np.einsum("eij,ej->ei", rot[edges[:, 0]] + rot[edges[:, 1]], rest), rest
 
 
+def _feature_pairs(query, query_normals, query_features, tree, ref_normals, ref_features, settings: RegisterSettings):
+    """Like `_pairs`, but among the `feature_candidates` nearest the partner minimising distance plus
+    `feature_weight` * (1 - cosine of the learned features), normals agreeing first: a tail's point pairs with the
+    source's tail, not with the haunch beside it."""
+    k = min(settings.feature_candidates, tree.n)
+    dist, idx = tree.query(query, k=k)
+    dist, idx = dist.reshape(len(query), k), idx.reshape(len(query), k)
+    agree = (ref_normals[idx] * query_normals[:, None, :]).sum(axis=2) >= settings.normal_agreement
+    cosine = np.einsum("nkd,nd->nk", ref_features[idx], query_features)
+    cost = dist + settings.feature_weight * (1.0 - cosine) + np.where(agree, 0.0, 1e3)
+    best = np.argmin(cost, axis=1)
+    rows = np.arange(len(query))
+    return idx[rows, best], dist[rows, best], agree[rows, best]
+
+
 def _weights(distance, agree, area, scale):
     w = area * np.minimum(1.0, scale / np.maximum(distance, 1e-12))
     return np.where(agree, w, 0.1 * w)
@@ -230,19 +251,25 @@ class SourceSurface:
     normals: np.ndarray
     area: np.ndarray
     tree: object
+    features: np.ndarray | None = None  # (samples, d) unit learned features of the samples, for feature-aware pairing
 
 
-def source_surface(vertices: np.ndarray, faces: np.ndarray, settings: RegisterSettings) -> SourceSurface:
+def source_surface(vertices: np.ndarray, faces: np.ndarray, settings: RegisterSettings, learned=None) -> SourceSurface:
+    """`learned` ((m, 3) points, (m, d) unit features there, e.g. the spectral mesh's vertices): each sample takes
+    the features of the point nearest it."""
     from scipy.spatial import cKDTree
 
     surface = (np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64))
     points, normals, area = area_samples(*surface, settings.samples)
-    return SourceSurface(surface, points, normals, area, cKDTree(points))
+    features = None
+    if learned is not None:
+        features = np.asarray(learned[1], np.float64)[cKDTree(learned[0]).query(points)[1]]
+    return SourceSurface(surface, points, normals, area, cKDTree(points), features)
 
 
 def register(target: Spectral, source: SourceSurface, start: np.ndarray, settings: RegisterSettings = RegisterSettings(),
              source_tips: np.ndarray | None = None, target_tips: np.ndarray | None = None,
-             intrinsic: np.ndarray | None = None) -> Registration:
+             intrinsic: np.ndarray | None = None, target_features: np.ndarray | None = None) -> Registration:
     """Deform `target`'s spectral mesh, first moved by the 4x4 `start`, onto the source's surface.
 
     `source_tips` (points, `tips` of the source) are paired with `target_tips` (the target spectral mesh's
@@ -251,6 +278,8 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
     `intrinsic_stages` where it agrees with the deformation: into the right valley on a bent or
     stretched copy, and nowhere where it swapped two parts; the last stages fit the surfaces alone, so
     a target that lies on its source (a remeshed copy) is a fixed point: both pairings are exact there.
+    `target_features` (unit learned features of every target vertex) with `source.features` and a `feature_weight`
+    pair points by place and feature in the first `feature_stages` (`_feature_pairs`), among the samples and vertices.
     """
     surface, points, normals, area, source_tree = source.surface, source.points, source.normals, source.area, source.tree
     faces = np.ascontiguousarray(target.faces, np.int64)
@@ -278,10 +307,22 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
         if stage == settings.tip_stage and len(target_tips):
             rows, cols = _paired_tips(current[target_tips], source_tips, settings.tip_reach, settings.tip_midline)
             tip_vertices, tip_points = target_tips[rows], source_tips[cols]
+        by_feature = (settings.feature_weight > 0 and stage < settings.feature_stages and target_features is not None
+                      and source.features is not None)
         for _ in range(settings.rounds):
             normals_t = vertex_normals(current, target.faces)
-            near, d_f, ok_f = _closest(current, normals_t, surface, source_tree, points, normals, settings)
-            back, d_b, ok_b = _backward(points, normals, current, faces, normals_t, settings)
+            if by_feature:
+                from scipy.spatial import cKDTree
+                import scipy.sparse as sp
+
+                idx, d_f, ok_f = _feature_pairs(current, normals_t, target_features, source_tree, normals, source.features, settings)
+                near = points[idx]
+                idx_b, d_b, ok_b = _feature_pairs(points, normals, source.features, cKDTree(current), normals_t, target_features,
+                                                  settings)
+                back = sp.csr_matrix((np.ones(len(points)), (np.arange(len(points)), idx_b)), shape=(len(points), len(current)))
+            else:
+                near, d_f, ok_f = _closest(current, normals_t, surface, source_tree, points, normals, settings)
+                back, d_b, ok_b = _backward(points, normals, current, faces, normals_t, settings)
             residual = float(np.sqrt(((t_area * d_f**2).sum() + (s_area * d_b**2).sum()) / 2))
             energy = residual**2 + final_penalty * float((lam[:, None] * coef[3:] ** 2).sum())
             if not np.isfinite(best[0]) or (stage == len(settings.schedule) - 1 and energy < best[0]):
