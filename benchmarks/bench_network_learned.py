@@ -13,16 +13,17 @@ its category, by name), since every source trains four models at the cpu preset'
                              the same feature files the networks read
   fmap (committed)           the same pairs' rows of the committed benchmarks/results/keypoints.json
 One model per source, feature kind and head of `tritex.model.heads`, trained on the source alone (no
-augmented variants; train-time augmentation on) for the cpu preset's steps, cached under the work folder
-keyed by the training code and the bytes of its inputs, with the seconds it took and the calibration of
-the process that trained it. Scores as bench_keypoints.py: PCK at 5 % and 10 % of the longest side, mean
+augmented variants; train-time augmentation on) at the cpu preset's settings and steps (or --steps), cached
+under the work folder keyed by the model code's files, those settings and its inputs' arrays, with the
+seconds it took and the calibration of the process that trained it. Scores as bench_keypoints.py: PCK at 5 % and 10 % of the longest side, mean
 keypoint error, swaps, and the part score (the share of the target's samples decoded onto the matching part).
 The goal table compares each network with nn on the same features and with fmap, on mean keypoint error.
 
---networks learned trains only the networks on the learned features (a 1,500-step model took about 10 CPU
-minutes on one AMD EPYC core; on a shared 2-core machine the four models a source needs outlast a session).
+--networks learned trains only the networks on the learned features, --steps fewer steps: a step took
+0.6-0.8 s on one AMD EPYC core (20-step models, 12-17 s), so a 1,500-step model is 15-20 CPU minutes and
+the four a source needs outlast a session on a shared 2-core machine.
 
-Run: .venv/bin/python benchmarks/bench_network_learned.py --threads 1 [--networks learned]
+Run: .venv/bin/python benchmarks/bench_network_learned.py --threads 1 [--networks learned] [--steps 300]
 Writes results/bench/network_learned.md and benchmarks/results/network_learned.json; a run of other
 --sources (or --quick: one source, one target, 20 steps) writes its results file under the output
 folder's results/ instead.
@@ -123,31 +124,38 @@ def decoded_by(method: str, model, source, target_features, points):
 
 def score_pair(s: str, t: str, entries: dict, probes: dict, fields: dict, folder: Path) -> list[dict]:
     """One pair's rows for every method of `fields` (label -> (method, model, source asset, target features)),
-    and the decoded samples (samples.npz, for bench_keypoints.add_part_scores), cached in `folder`."""
+    and the decoded samples of them all (samples.npz, for bench_keypoints.add_part_scores). Each field's decoded
+    points are cached in `folder` on their own, a network's under its model's name, so a run of more networks
+    decodes only theirs."""
     import numpy as np
 
     from tritex.eval.parts import area_samples
     from tritex.eval.probe import keypoint_scores
 
-    if (folder / "rows.json").exists() and (folder / "samples.npz").exists():
-        return json.loads((folder / "rows.json").read_text())
     samples, faces = area_samples(probes[t].mesh.vertices, probes[t].mesh.faces, bench_keypoints.SAMPLES)
     names = sorted(entries[t]["keypoints"])
     points = np.concatenate([np.array([entries[t]["keypoints"][n] for n in names], np.float64), samples])
     rows, decoded_samples = [], {"faces": faces}
+    folder.mkdir(parents=True, exist_ok=True)
     for label, (method, model, source, target_features) in fields.items():
-        start = time.perf_counter()
-        found = decoded_by(method, model, source, target_features, points)
-        seconds = time.perf_counter() - start
+        saved = folder / f"{bench_keypoints._npz_key(label)}-{Path(model.path).stem if model else 'source'}.npz"
+        if saved.exists():
+            with np.load(saved) as z:
+                found, seconds = z["found"], float(z["seconds"])
+        else:
+            start = time.perf_counter()
+            found = decoded_by(method, model, source, target_features, points)
+            seconds = time.perf_counter() - start
+            buffer = io.BytesIO()
+            np.savez(buffer, found=found, seconds=seconds)
+            write_bytes_atomic(saved, buffer.getvalue())
         decoded_samples[bench_keypoints._npz_key(label)] = found[len(names):]
         score = keypoint_scores(dict(zip(names, found[:len(names)])), entries[s]["keypoints"])
         rows.append(bench_keypoints.score_row(entries[s]["category"], s, t, label, score, "", None, None) | {"seconds": seconds})
         print(f"{s} -> {t} {label}: pck10 {score['pck10']:.2f}, error {score['mean_error']:.3f}, {seconds:.1f} s", flush=True)
-    folder.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     np.savez(buffer, **decoded_samples)
     write_bytes_atomic(folder / "samples.npz", buffer.getvalue())
-    write_bytes_atomic(folder / "rows.json", json.dumps(rows).encode())
     return rows
 
 
@@ -183,6 +191,7 @@ def main(argv=None):
     p.add_argument("--sources", nargs="+", default=list(SOURCES), choices=list(SOURCES), help="only these sources")
     p.add_argument("--networks", nargs="+", default=list(KINDS), choices=KINDS,
                    help="the features networks are trained on (nn runs on both kinds whatever this says)")
+    p.add_argument("--steps", type=int, help="training steps (default: the cpu preset's)")
     p.add_argument("--heads", nargs="+", default=list(HEADS), choices=list(HEADS), help="only these heads of tritex.model.heads")
     a = p.parse_args(argv)
     benchenv.set_threads(a.threads)
@@ -198,7 +207,7 @@ def main(argv=None):
 
     reporting.calibration()  # first thing: the figure the trainings' seconds are read against
     resolved = resolve({"preset": "cpu"})
-    steps = 20 if a.quick else int(resolved["train"]["steps"])
+    steps = 20 if a.quick else a.steps or int(resolved["train"]["steps"])
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
     work = Path(a.out) / "work" / "network_learned"
     pairs = [(s, t) for s in a.sources for t in SOURCES[s][:1 if a.quick else None]]
@@ -234,10 +243,9 @@ def main(argv=None):
         fields = {f"network ({kind}, {head})": ("network", models[s, kind, head], assets[kind], targets[kind])
                   for kind in a.networks for head in a.heads}
         fields |= {f"nn ({kind})": ("nn", None, assets[kind], targets[kind]) for kind in KINDS}
-        own = sorted(Path(m.path).name for (by, *_), m in models.items() if by == s)
         folders[s, t] = work / "pairs" / caches.cache_key(
-            {"source": s, "target": t, "samples": bench_keypoints.SAMPLES, "models": own,
-             "files": [content(files[k][n]) for k in KINDS for n in (s, t)], "entries": [entries[s], entries[t]]}, FIELD_CODE)
+            {"source": s, "target": t, "samples": bench_keypoints.SAMPLES, "files": [content(files[k][n]) for k in KINDS for n in (s, t)],
+             "entries": [entries[s], entries[t]]}, FIELD_CODE)
         rows += score_pair(s, t, entries, probes, fields, folders[s, t])
     methods = list(dict.fromkeys(r["method"] for r in rows))
     bench_keypoints.add_part_scores(rows, entries, probes, folders)

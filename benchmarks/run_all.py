@@ -79,8 +79,8 @@ BENCHMARKS = {
                ["--quick"], ["--fmap-pairs", "12", "--both", "fish", "birds", "humanoids"], False, False),
     "ulrssm_frames": ("bench_ulrssm.py", "ULRSSM smal: nn in each candidate frame (quadrupeds)", ["--quick", "--frames"],
                       ["--frames"], False, False),
-    "network_learned": ("bench_network_learned.py", "The TriTex network on ULRSSM's learned features against nn on them and fmap",
-                        ["--quick"], [], False, False),
+    "network_learned": ("bench_network_learned.py", "The TriTex network on ULRSSM's learned features against nn on them and fmap "
+                        "(reduced: two sources, 300 steps)", ["--quick"], ["--steps", "300"], False, False),
     "appearance_loss": ("bench_appearance_loss.py", "Appearance loss (L_app) choice",
                         ["--meshes", "fish3", "--steps", "5"], ["--meshes", "fish3", "--steps", "600"], False, False),
     "train_step": ("bench_train_step.py", "One training step at the paper preset's sizes",
