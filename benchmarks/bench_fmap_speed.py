@@ -4,8 +4,9 @@ Source: Blub (fish/blub.glb), prepared once like the workflow prepares a source.
 as bare geometry at 5k, 20k and 80k faces (`mesh_sets.at_face_count`: subdivided, then decimated),
 bent, in its original frame, so the map has real work to do. Per size and method, in process,
 each stage timed: normalize, simplify (to the preset's 10k faces), features (geometric, with the
-Laplacian spectrum), correspondence (fmap, and nn for its automatic alignment), colour field and
-bake 512^2 with export. `end to end` is their sum: a raw file in, a textured GLB out, as
+Laplacian spectrum), learned features (fmap with the preset's `correspond.learned`, ULRSSM's checkpoint
+for fish; the source's made beforehand), correspondence (fmap, and nn for its automatic alignment), colour
+field and bake 512^2 with export. "fmap, axiomatic" is fmap with `correspond.learned: none`. `end to end` is their sum: a raw file in, a textured GLB out, as
 `tritex transfer --method fmap` does it.
 
 Run: .venv/bin/python benchmarks/bench_fmap_speed.py [--quick] [--sizes 5000 20000 80000]
@@ -47,6 +48,8 @@ def main(argv=None):
     from tritex.transfer.apply import colour_field, prepare_raw
     from tritex.transfer.fmap_field import correspondence
     from tritex.geometry.stages import read_frame
+    from tritex.config.settings import learned_checkpoint
+    from tritex.features.learned import learned_file, read_learned
 
     sizes = a.sizes or ([2000, 5000] if a.quick else [5000, 20000, 80000])
     out = Path(a.out)
@@ -60,14 +63,20 @@ def main(argv=None):
     source_files = prepare_raw(mesh_sets.mesh_file("fish/blub.glb"), work, budget, fcfg) if not (work / "features.h5").exists() \
         else (work / "normalized.glb", work / "features.h5", work / "frame.json")
     source = SourceAsset.load(source_files[0], source_files[1])
+    checkpoint = learned_checkpoint(resolved["correspond"]["learned"], "fish")
+    source_learned = work / f"learned_{checkpoint}.h5"
+    if checkpoint and not source_learned.exists():
+        learned_file(source_files[1], source_learned, checkpoint)
     bent = bend(load_normalized(mesh_sets.mesh_file("fish/blub.glb")))
     rows = []
     for faces in sizes:
         raw = work / f"target_{faces}.glb"
         if not raw.exists():
             save_glb(mesh_sets.at_face_count(bent, faces), raw)
-        for method in ("fmap", "nn"):
-            d = work / f"{method}_{faces}"
+        for label in ("fmap", "fmap, axiomatic", "nn"):
+            method = label.split(",")[0]
+            uses_learned = checkpoint is not None and label == "fmap"
+            d = work / f"{label.replace(', ', '_')}_{faces}"
             d.mkdir(exist_ok=True)
             stages = measurement.Stages()
             with stages("normalize"):
@@ -76,9 +85,14 @@ def main(argv=None):
                 simplified = simplify_file(d / "n.glb", d / "s.glb", budget)
             with stages("features + spectrum"):
                 extract_to_file(simplified, fcfg, d / "f.h5")
+            learned = None
+            if uses_learned:
+                with stages("learned features"):
+                    rows_t = learned_file(d / "f.h5", d / "l.h5", checkpoint)
+                learned = (read_learned(source_learned, len(source.features.spectral.vertices))[0], rows_t)
             with stages("correspondence"):
                 target = read_features(d / "f.h5")
-                dense = correspondence(source.features, target)
+                dense = correspondence(source.features, target, learned=learned)
             transform = None
             if METHODS[method].aligns:
                 with stages("align (features again)"):
@@ -88,15 +102,16 @@ def main(argv=None):
                 field = in_source_frame(colour_field(None, target, method, "none", source, dense), transform)
                 export_glb(bake(mesh, field, settings), d / "out.glb", read_frame(d / "n.json"))
             total = sum(r["seconds"] for r in stages.rows)
-            row = {"faces": len(load_mesh(raw).faces), "method": method,
+            row = {"faces": len(load_mesh(raw).faces), "method": label,
                    **{r["stage"]: r["seconds"] for r in stages.rows}, "end to end s": total,
                    "peak_rss_mb": max(r["peak_rss_mb"] for r in stages.rows)}
             rows.append(row)
-            print(f"{faces} faces {method}: {total:.2f} s", flush=True)
-    columns = ["faces", "method", "normalize", "simplify", "features + spectrum", "correspondence", "align (features again)",
+            print(f"{faces} faces {label}: {total:.2f} s", flush=True)
+    columns = ["faces", "method", "normalize", "simplify", "features + spectrum", "learned features", "correspondence", "align (features again)",
                "field + bake + export", "end to end s", "peak_rss_mb"]
     for r in rows:
         r.setdefault("align (features again)", 0.0)
+        r.setdefault("learned features", 0.0)
     digits = {c: 2 for c in columns[2:-1]} | {"peak_rss_mb": 0}
     markdown = [
         "# fmap and nn speed per target",

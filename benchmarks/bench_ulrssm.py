@@ -15,9 +15,12 @@ for fish and birds both, to choose theirs):
 Scores as bench_keypoints.py: PCK at 5 % and 10 % of the longest side, mean error, pairs with a swap.
 --frames instead scores nn (smal) on the quadrupeds in each of the eight frames with Y or Z up, to check
 `tritex.features.ulrssm.SMAL_FRAME`.
+--pairing instead measures the registration's feature-aware pairing (`RegisterSettings.feature_weight`): on the
+--fmap-pairs pairs of each category, the whole fmap from the category's checkpoint with the learned descriptor, without
+and with PAIRING_WEIGHT, scored on the keypoints and on parts as bench_keypoints.py scores them (SAMPLES points).
 
 Run: .venv/bin/python benchmarks/bench_ulrssm.py --threads 1 --fmap-pairs 12 --both fish birds humanoids
-Writes results/bench/ulrssm.md and benchmarks/results/ulrssm.json (--frames: ulrssm_frames).
+Writes results/bench/ulrssm.md and benchmarks/results/ulrssm.json (--frames: ulrssm_frames, --pairing: ulrssm_pairing).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from tritex.runtime.atomic import write_bytes_atomic  # noqa: E402
 
 FEATURE_MODULES = caches.PREPARE_MODULES + ["tritex.features.ulrssm", "tritex.features.ulrssm_operators",
                                             "tritex.features.ulrssm_weights"]
+PAIRING_WEIGHT = 0.1  # feature_weight of the --pairing rows: of 0.05-0.2 tried on two bird pairs, all alike
 BOTH = ("fish", "birds")  # the kinds with no checkpoint of their own: both are measured (--both changes them)
 
 
@@ -182,6 +186,52 @@ def scored_rows(kind: str, s: str, t: str, label: str, source_desc, target_desc,
             for method, points, seconds in found]
 
 
+def pairing_rows(s: str, t: str, checkpoint: str, feats, features, probes, entries, labels) -> list[dict]:
+    """One pair's whole fmap from the learned descriptor, without and with feature-aware pairing: keypoint and part scores."""
+    import dataclasses
+
+    import numpy as np
+
+    from tritex.eval.parts import area_samples, part_agreement, parts_at
+    from tritex.eval.probe import keypoint_scores
+    from tritex.transfer.correspond import MapSettings, fit_map
+    from tritex.transfer.register import RegisterSettings
+
+    kp = entries[t]["keypoints"]
+    names = sorted(kp)
+    samples, sample_faces = area_samples(probes[t].mesh.vertices, probes[t].mesh.faces, bench_keypoints.SAMPLES)
+    query = np.concatenate([np.array([kp[n] for n in names], np.float64), samples])
+    out = []
+    for method, weight in ((f"fmap (learned, {checkpoint})", 0.0), (f"fmap (learned, {checkpoint}, paired by feature)", PAIRING_WEIGHT)):
+        settings = MapSettings(register=dataclasses.replace(RegisterSettings(), feature_weight=weight))
+        start = time.perf_counter()
+        with contextlib.redirect_stderr(io.StringIO()):
+            dense = fit_map(features[s].spectral, feats[s], features[t].spectral, feats[t], (features[s].vertices, features[s].faces),
+                            (features[t].vertices, features[t].faces), settings, (feats[s], feats[t]))
+            found = bench_keypoints.decoded_points("fmap", probes[s], features[t], dense, query)
+        seconds = time.perf_counter() - start
+        source = probes[s].mesh
+        parts = part_agreement(labels[t][sample_faces], parts_at(source.vertices, source.faces, labels[s], found[len(names):]))
+        r = row(entries[s]["category"], s, t, method, keypoint_scores(dict(zip(names, found[:len(names)])), entries[s]["keypoints"]), seconds)
+        out.append({**r, "parts": parts["share"]})
+    return out
+
+
+def pairing_summary(rows: list[dict]) -> list[dict]:
+    """Per category and method, then over every pair: means of the keypoint and part scores."""
+    import numpy as np
+
+    out = []
+    for category in [*sorted({r["category"] for r in rows}), "ALL (mean over pairs)"]:
+        for method in dict.fromkeys(r["method"] for r in rows):
+            sel = [r for r in rows if r["method"] == method and category in (r["category"], "ALL (mean over pairs)")]
+            out.append({"category": category, "method": method, "pairs": len(sel),
+                        **{k: float(np.mean([r[k] for r in sel])) for k in ("parts", "pck5", "pck10", "mean error")},
+                        "min parts": float(min(r["parts"] for r in sel)), "pairs with a swap": sum(r["swaps"] > 0 for r in sel),
+                        "seconds": float(np.mean([r["seconds"] for r in sel]))})
+    return out
+
+
 def pair_cache(cache: Path, kind: str, s: str, t: str, label: str, entries: dict) -> Path:
     """Where one pair's rows of one descriptor and kind are kept, keyed by the code that makes them."""
     key = caches.cache_key({"kind": kind, "source": s, "target": t, "descriptor": label, "entries": [entries[s], entries[t]]},
@@ -196,6 +246,7 @@ def main(argv=None):
     p.add_argument("--both", nargs="+", default=list(BOTH), help="categories measured with both checkpoints")
     p.add_argument("--rerun-axiomatic", action="store_true", help="compute the axiomatic spectral map instead of reading it")
     p.add_argument("--frames", action="store_true", help="score smal's nn in the eight candidate frames instead")
+    p.add_argument("--pairing", action="store_true", help="measure the registration's feature-aware pairing instead")
     a = p.parse_args(argv)
     benchenv.set_threads(a.threads)
 
@@ -227,6 +278,41 @@ def main(argv=None):
               reporting.table(summary, digits={"pck5": 2, "pck10": 2, "mean error": 3}), "\n\n", reporting.machine_markdown(), "\n"]
         reporting.write_report(a.out, "ulrssm_frames", md, {"ulrssm_frames_pairs": rows}, quick=a.quick, sep="",
                                stored=[reporting.Table("summary", summary)])
+        return
+
+    if a.pairing:
+        import numpy as np
+
+        from tritex.eval.parts import mesh_labels
+
+        rows = []
+        for category in sorted({e["category"] for e in entries.values()}):
+            names = sorted(n for n, e in entries.items() if e["category"] == category)
+            checkpoint = checkpoint_for(category)
+            feats = {n: learned(n, features[n].spectral, checkpoint, cache) for n in names}
+            probes = {n: SourceAsset(position_coded(load_mesh(prepared[n][0])), features[n], str(prepared[n][1])) for n in names}
+            labels = {}
+            for n in names:
+                index, parts = mesh_labels(bench_keypoints.PARTS_FILE, n, category, probes[n].mesh.vertices, probes[n].mesh.faces)
+                labels[n] = np.asarray(parts)[index]
+            pairs = [(s, t) for s in names for t in names if s != t]
+            step = max(1, len(pairs) // max(a.fmap_pairs, 1))
+            for s, t in pairs[::step][:a.fmap_pairs]:
+                saved = pair_cache(cache, "pairing", s, t, checkpoint, entries)
+                if not saved.exists():
+                    made = pairing_rows(s, t, checkpoint, feats, features, probes, entries, labels)
+                    saved.parent.mkdir(parents=True, exist_ok=True)
+                    write_bytes_atomic(saved, json.dumps(made).encode())
+                rows += json.loads(saved.read_text())
+                print(f"{s} -> {t}: " + ", ".join(f"{r['method']} parts {r['parts']:.3f} pck10 {r['pck10']:.2f}" for r in rows[-2:]), flush=True)
+        summary = pairing_summary(rows)
+        digits = {"parts": 3, "min parts": 3, "pck5": 2, "pck10": 2, "mean error": 3, "seconds": 1}
+        md = ["## Feature-aware pairing in the registration\n\n", reporting.table(summary, digits=digits),
+              "\n\n### Pairs\n\n", reporting.table(rows, digits=digits), "\n\n", reporting.machine_markdown(), "\n"]
+        values = {"weight": PAIRING_WEIGHT, "fmap_pairs_per_category": a.fmap_pairs,
+                  "overall": {r["method"]: r for r in summary if r["category"].startswith("ALL")}}
+        reporting.write_report(a.out, "ulrssm_pairing", md, {"ulrssm_pairing_pairs": rows}, values=values, quick=a.quick, sep="",
+                               stored=[reporting.Table("summary", summary), reporting.Table("pairs", rows)])
         return
 
     earlier = {m: committed(m) for m in ("spectral map", "fmap")}

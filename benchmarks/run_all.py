@@ -77,6 +77,8 @@ BENCHMARKS = {
     "fmap_speed": ("bench_fmap_speed.py", "fmap speed per target", ["--quick"], [], False, False),
     "ulrssm": ("bench_ulrssm.py", "ULRSSM's learned features (vendored checkpoints) on the keypoint benchmark",
                ["--quick"], ["--fmap-pairs", "12", "--both", "fish", "birds", "humanoids"], False, False),
+    "ulrssm_pairing": ("bench_ulrssm.py", "Feature-aware pairing in the registration (learned features)", ["--quick", "--pairing"],
+                       ["--pairing", "--fmap-pairs", "3"], False, False),
     "ulrssm_frames": ("bench_ulrssm.py", "ULRSSM smal: nn in each candidate frame (quadrupeds)", ["--quick", "--frames"],
                       ["--frames"], False, False),
     "network_learned": ("bench_network_learned.py", "The TriTex network on ULRSSM's learned features against nn on them and fmap "
@@ -91,7 +93,7 @@ BENCHMARKS = {
     "demo": ("bench_demo.py", "The demo from a fresh work folder (snakemake --cores 2)", ["--quick"], [], False, False),
 }
 # Scripts with the shared options (--out, --threads) that write <out>/<name>.md and their results file themselves.
-OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "learned_descriptor", "fmap_speed", "ulrssm", "ulrssm_frames", "network_learned", "demo", "train_profile", "train_load", "ablation_heads")
+OWN = ("stages", "scaling", "scene", "baselines", "ablation", "correspondence", "cross_instance", "keypoints", "learned_descriptor", "fmap_speed", "ulrssm", "ulrssm_frames", "ulrssm_pairing", "network_learned", "demo", "train_profile", "train_load", "ablation_heads")
 QUALITY = {"quality": Path("quality") / "quality.md", "quality_source_point": Path("quality") / "source_point" / "quality.md"}
 # The others only print their report (saved here as <name>.md); each writes its results file where
 # TRITEX_BENCH_RESULTS names the folder (`reporting.print_report`), which run_all sets for them in full mode too.
