@@ -25,6 +25,20 @@ def shared_mesh(rel: str) -> Path:
     return path
 
 
+def differing_files(left: Path, right: Path, rels) -> list[str]:
+    """The paths among `rels` whose bytes differ under `left` and `right` (or that one side lacks).
+
+    Compared by sha256 so a failure names the files: pytest's own diff of two multi-megabyte byte
+    strings is quadratic and runs for hours.
+    """
+    import hashlib
+
+    def digest(path: Path):
+        return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+
+    return [str(rel) for rel in rels if digest(left / rel) is None or digest(left / rel) != digest(right / rel)]
+
+
 def tool_env() -> dict:
     """Environment for subprocesses: this interpreter's bin dir first, so `tritex` and `snakemake` resolve."""
     env = snakemake_runner.tool_env()

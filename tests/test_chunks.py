@@ -9,7 +9,7 @@ import shutil
 
 import pytest
 
-from conftest import DEMO, run_snakemake
+from conftest import DEMO, differing_files, run_snakemake
 from test_workflow import planned_jobs, tiny_project, write_config
 from tritex.cli import main
 from tritex.runtime.batch import chunk_count, chunk_of, collect_failures, run_chunk
@@ -131,10 +131,9 @@ def test_chunks_write_the_per_target_files_byte_for_byte(per_target_and_chunked)
     per_target = sorted(p.relative_to(plain) for p in (plain / "results").rglob("*") if p.is_file()
                         and any(t in p.name for t in ("shark", "pig", "blub")) and "logs" not in p.parts and "benchmarks" not in p.parts)
     assert len(per_target) >= 24  # normalized, simplified, features, map, transfer, scores and pictures of 3 targets
-    for rel in per_target:
-        if "report" in rel.parts and rel.parts[2] in ("img", "models"):
-            continue  # the gallery's copies, numbered by its layout
-        assert (chunked / rel).read_bytes() == (plain / rel).read_bytes(), rel
+    # the gallery's copies (report/img, report/models) are numbered by its layout
+    compared = [rel for rel in per_target if not ("report" in rel.parts and rel.parts[2] in ("img", "models"))]
+    assert differing_files(plain, chunked, compared) == []
     assert (chunked / "results/eval/metrics.csv").read_text() == (plain / "results/eval/metrics.csv").read_text()
 
 

@@ -26,7 +26,7 @@ import torch
 import trimesh
 import yaml
 
-from conftest import DEMO, REPO, run_snakemake, tool_env
+from conftest import DEMO, REPO, differing_files, run_snakemake, tool_env
 from tritex.geometry.mesh_io import load_mesh
 from tritex.runtime.snakemake_runner import snakemake_command
 
@@ -203,15 +203,15 @@ def test_meshes_match_the_local_run(runs):
             a = load_mesh(local / "results" / stage / f"{name}.glb")
             b = load_mesh(cluster / "results" / stage / f"{name}.glb")
             assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
-    for rel in ("results/normalized/shark.json", "results/augmented/clownfish/0.json"):
-        assert (local / rel).read_bytes() == (cluster / rel).read_bytes()
+    assert differing_files(local, cluster, ("results/normalized/shark.json", "results/augmented/clownfish/0.json")) == []
 
 
 @slow
 def test_feature_files_are_bit_identical(runs):
     local, cluster = runs
-    for rel in ("results/features/clownfish.h5", "results/features/shark.h5", "results/features/augmented/clownfish/0.h5"):
-        assert (local / rel).read_bytes() == (cluster / rel).read_bytes(), rel
+    rels = ("results/features/clownfish.h5", "results/features/shark.h5", "results/features/augmented/clownfish/0.h5")
+    assert differing_files(local, cluster, rels) == []
+    for rel in rels:
         with h5py.File(cluster / rel) as fh:
             assert fh["features"].shape[0] == fh["vertices"].shape[0] > 0
 

@@ -50,6 +50,22 @@ def test_the_stage_writes_unit_rows_at_the_spectral_vertices(fish):
     assert rows.std(axis=0).mean() > 0.01  # the rows differ along the fish
 
 
+def test_a_mesh_gets_the_same_rows_bit_for_bit_whatever_the_process_solved_before():
+    """A chunk job computes many meshes in one process, a per-target job one: ARPACK's start vector must
+    not depend on what ran earlier, or the two runs write different files."""
+    import scipy.sparse as sp
+    import trimesh
+    from scipy.sparse.linalg import eigsh
+
+    from tritex.features.ulrssm import learned_features
+
+    sphere = trimesh.creation.icosphere(3)  # 642 vertices: above the dense solver's limit, so ARPACK solves it
+    vertices = sphere.vertices * [1.0, 0.6, 0.4]
+    first = learned_features(vertices, sphere.faces, "dt4d")
+    eigsh(sp.random(300, 300, density=0.05, random_state=1) + 5 * sp.eye(300), k=4)  # ARPACK's own seed moves on
+    assert np.array_equal(learned_features(vertices, sphere.faces, "dt4d"), first)
+
+
 def test_the_reader_refuses_a_file_it_cannot_trust_naming_it(fish, tmp_path):
     path, n = fish / "smal" / "clownfish.h5", spectral_vertices(fish / "clownfish.h5")
     cases = {"another mesh": (path, n + 1), "not a tritex learned feature file": (fish / "clownfish.h5", n),

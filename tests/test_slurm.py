@@ -29,7 +29,7 @@ import snakemake_executor_plugin_slurm  # noqa: F401  (missing, it fails here in
 import trimesh
 import yaml
 
-from conftest import REPO, run_snakemake, tool_env
+from conftest import REPO, differing_files, run_snakemake, tool_env
 from tritex.runtime.snakemake_runner import snakemake_command
 from test_cluster import SLURM_PROFILE, TRANSFER, assert_same_weights, checkpoint, tiny_project
 
@@ -160,9 +160,9 @@ def test_every_job_ran_in_slurm_with_its_declared_resources(runs):
 
 def test_outputs_match_the_local_run(runs):
     local, work, _ = runs
-    for rel in ("results/features/clownfish.h5", "results/features/shark.h5", "results/features/augmented/clownfish/0.h5",
-                "results/normalized/shark.json", "results/augmented/clownfish/0.json"):
-        assert (local / rel).read_bytes() == (work / rel).read_bytes(), rel
+    assert differing_files(local, work, ("results/features/clownfish.h5", "results/features/shark.h5",
+                                         "results/features/augmented/clownfish/0.h5", "results/normalized/shark.json",
+                                         "results/augmented/clownfish/0.json")) == []
     with h5py.File(work / "results/features/shark.h5") as fh:
         assert fh["features"].shape[0] == fh["vertices"].shape[0] > 0
     assert_same_weights(local / MODEL, work / MODEL)
