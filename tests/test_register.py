@@ -115,16 +115,16 @@ def test_a_loose_piece_joins_the_registration_with_the_body_s_values_beside_it()
 def test_feature_aware_pairing_takes_the_partner_whose_feature_agrees_over_a_nearer_one():
     from scipy.spatial import cKDTree
 
-    from tritex.transfer.register import RegisterSettings, _feature_pairs
+    from tritex.transfer.register import RegisterSettings, _pairs
 
     ref = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [1.0, 0.0, 0.0]])
     ref_features = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
     up = np.tile([0.0, 0.0, 1.0], (3, 1))
     query, query_features = np.array([[0.01, 0.0, 0.0]]), np.array([[0.0, 1.0]])
-    geometric = _feature_pairs(query, up[:1], query_features, cKDTree(ref), up, ref_features, RegisterSettings(feature_weight=0.0))
-    by_feature = _feature_pairs(query, up[:1], query_features, cKDTree(ref), up, ref_features, RegisterSettings(feature_weight=0.1))
+    geometric = _pairs(query, up[:1], cKDTree(ref), up, RegisterSettings(feature_weight=0.0), (query_features, ref_features))
+    by_feature = _pairs(query, up[:1], cKDTree(ref), up, RegisterSettings(feature_weight=0.1), (query_features, ref_features))
     assert geometric[0][0] == 0  # the nearest
     assert by_feature[0][0] == 1  # 0.04 farther, its feature the query's
     assert by_feature[1][0] == pytest.approx(0.04)
-    far = _feature_pairs(query, up[:1], query_features, cKDTree(ref), up, ref_features, RegisterSettings(feature_weight=0.01))
+    far = _pairs(query, up[:1], cKDTree(ref), up, RegisterSettings(feature_weight=0.01), (query_features, ref_features))
     assert far[0][0] == 0  # a weight under the gap in distance keeps the nearest

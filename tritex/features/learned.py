@@ -62,24 +62,19 @@ def read_learned(path, vertices: int) -> tuple[np.ndarray, str]:
 
     if not Path(path).is_file():
         raise MeshError(path, "learned feature file not found; make it with `tritex learned`")
-    try:
-        with open_hdf5(path, "learned feature file") as f:
-            attrs = read_attrs(f)
-            if attrs.get("format") != LEARNED_FORMAT:
-                raise MeshError(path, f"not a tritex learned feature file (expected format {LEARNED_FORMAT})")
-            checkpoint = str(attrs.get("checkpoint"))
-            if checkpoint not in CHECKPOINTS or attrs.get("sha256") != CHECKPOINTS[checkpoint].sha256:
-                raise MeshError(path, f"made by checkpoint {checkpoint!r} with weights that are not the vendored ones; "
-                                      "recompute it with `tritex learned`")
-            shape = dataset_shape(f, "features", path)
-            if shape[:1] != (vertices,):
-                raise MeshError(path, f"made for another mesh ({shape[0] if shape else 0:,} spectral vertices, this one "
-                                      f"has {vertices:,}); recompute it with `tritex learned`")
-            rows = read_array(f, "features", path, (vertices, WIDTH), "f")
-    except MeshError:
-        raise
-    except Exception as exc:
-        raise MeshError(path, f"not a readable learned feature file ({type(exc).__name__})") from None
+    with open_hdf5(path, "learned feature file") as f:
+        attrs = read_attrs(f)
+        if attrs.get("format") != LEARNED_FORMAT:
+            raise MeshError(path, f"not a tritex learned feature file (expected format {LEARNED_FORMAT})")
+        checkpoint = str(attrs.get("checkpoint"))
+        if checkpoint not in CHECKPOINTS or attrs.get("sha256") != CHECKPOINTS[checkpoint].sha256:
+            raise MeshError(path, f"made by checkpoint {checkpoint!r} with weights that are not the vendored ones; "
+                                  "recompute it with `tritex learned`")
+        shape = dataset_shape(f, "features", path)
+        if shape[:1] != (vertices,):
+            raise MeshError(path, f"made for another mesh ({shape[0] if shape else 0:,} spectral vertices, this one "
+                                  f"has {vertices:,}); recompute it with `tritex learned`")
+        rows = read_array(f, "features", path, (vertices, WIDTH), "f")
     if not np.isfinite(rows).all():
         raise MeshError(path, "learned features hold NaN or infinite values")
     return np.asarray(rows, np.float64), checkpoint

@@ -109,25 +109,20 @@ def read_features(path) -> FeatureFile:
     path = Path(path)
     if not path.is_file():
         raise MeshError(path, "feature file not found")
-    try:
-        with open_hdf5(path, "HDF5 feature file") as f:
-            for name in ("features", "vertices", "faces"):
-                if name not in f:
-                    raise MeshError(path, f"feature file has no {name!r} dataset")
-            vertices = np.asarray(read_array(f, "vertices", path, (None, 3), "f"), np.float32)
-            faces = np.asarray(read_array(f, "faces", path, (None, 3), "iu"), np.int64)
-            features = np.asarray(read_array(f, "features", path, (len(vertices), None), "f"), np.float32)
-            attrs = read_attrs(f)
-            try:
-                spectral = read_spectral(f, len(vertices), path)
-            except MeshError:
-                raise  # it names the file already
-            except ValueError as exc:
-                raise MeshError(path, str(exc)) from None
-    except MeshError:
-        raise
-    except Exception as exc:  # h5py raises OSError / KeyError / ValueError on corrupt files
-        raise MeshError(path, f"not a readable HDF5 feature file ({type(exc).__name__})") from None
+    with open_hdf5(path, "HDF5 feature file") as f:
+        for name in ("features", "vertices", "faces"):
+            if name not in f:
+                raise MeshError(path, f"feature file has no {name!r} dataset")
+        vertices = np.asarray(read_array(f, "vertices", path, (None, 3), "f"), np.float32)
+        faces = np.asarray(read_array(f, "faces", path, (None, 3), "iu"), np.int64)
+        features = np.asarray(read_array(f, "features", path, (len(vertices), None), "f"), np.float32)
+        attrs = read_attrs(f)
+        try:
+            spectral = read_spectral(f, len(vertices), path)
+        except MeshError:
+            raise  # it names the file already
+        except ValueError as exc:
+            raise MeshError(path, str(exc)) from None
     for name, values in (("features", features), ("vertices", vertices)):
         if not np.isfinite(values).all():
             raise MeshError(path, f"{name} hold NaN or infinite values in {int((~np.isfinite(values)).any(axis=1).sum()):,} rows")

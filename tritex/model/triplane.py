@@ -332,17 +332,12 @@ def load_triplane(path) -> tuple[np.ndarray, dict]:
     from tritex.runtime.errors import MeshError
     from tritex.runtime.safe_hdf5 import dataset_shape, open_hdf5, read_array, read_attrs
 
-    try:
-        with open_hdf5(path, "triplane file") as f:
-            shape = dataset_shape(f, "triplane", path)
-            if len(shape) != 4 or shape[0] != 3 or shape[2] != shape[3]:
-                raise MeshError(path, f"triplane has shape {shape}, expected (3, C, R, R)")
-            array = np.asarray(read_array(f, "triplane", path, shape, "f"), np.float32)
-            attrs = read_attrs(f)
-    except MeshError:
-        raise
-    except Exception as exc:
-        raise MeshError(path, f"not a readable triplane file ({type(exc).__name__})") from None
+    with open_hdf5(path, "triplane file") as f:
+        shape = dataset_shape(f, "triplane", path)
+        if len(shape) != 4 or shape[0] != 3 or shape[2] != shape[3]:
+            raise MeshError(path, f"triplane has shape {shape}, expected (3, C, R, R)")
+        array = np.asarray(read_array(f, "triplane", path, shape, "f"), np.float32)
+        attrs = read_attrs(f)
     if not np.isfinite(array).all():
         raise MeshError(path, "triplane holds NaN or infinite values")
     return array, attrs

@@ -31,7 +31,8 @@ def open_hdf5(path, what: str = "HDF5 file"):
     """`path` opened read-only once every link and dataset in it passed `_check_object`.
 
     MeshError names the file (and the object) on anything refused; `what` names the kind of file
-    in the message for a file HDF5 cannot open.
+    in the message for a file HDF5 cannot open, and for any other error the reader's block raises (a
+    missing attribute, a wrong type): every reader's one line, whatever breaks inside it.
     """
     import h5py
 
@@ -53,7 +54,12 @@ def open_hdf5(path, what: str = "HDF5 file"):
             raise MeshError(path, f"not a readable {what} ({type(exc).__name__})") from None
         if problems:
             raise MeshError(path, problems[0])
-        yield handle
+        try:
+            yield handle
+        except MeshError:
+            raise
+        except Exception as exc:
+            raise MeshError(path, f"not a readable {what} ({type(exc).__name__})") from None
 
 
 def _link_problem(handle, name: str, link, file_size: int) -> list[str]:

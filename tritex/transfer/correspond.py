@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from tritex.features import FRAME_CHANNELS
 from tritex.features.spectral import Spectral, locate
 from tritex.transfer.pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels, with_loose_pieces
-from tritex.transfer.register import RegisterSettings, apply_affine, register, source_surface, tips
+from tritex.transfer.register import RegisterSettings, apply_affine, nearest_rows_of, register, source_surface, tips
 
 MAP_FORMAT = "tritex-map/2"
 TORN_RATIO = 4.0  # an edge stretched or shrunk by more than this factor is torn
@@ -380,14 +380,6 @@ def snapped(target: Spectral, reg, intrinsic: np.ndarray, settings: "MapSettings
     return reg.displacement + np.where(agree[:, None], intrinsic - moved, 0.0)
 
 
-def nearest_rows_of(points: np.ndarray, rows: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """`rows` (one per point) read at each query point's nearest point: the spectral vertices' learned
-    features carried to the loose pieces the registration appends."""
-    from scipy.spatial import cKDTree
-
-    return np.asarray(rows, np.float64)[cKDTree(points).query(query)[1]]
-
-
 def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_desc: np.ndarray,
             source_mesh: tuple[np.ndarray, np.ndarray], target_mesh: tuple[np.ndarray, np.ndarray],
             settings: MapSettings = MapSettings(), learned: tuple[np.ndarray, np.ndarray] | None = None) -> DenseMap:
@@ -488,29 +480,24 @@ def read_map(path, target_vertices: int | None = None) -> DenseMap:
     from tritex.runtime.errors import MeshError
     from tritex.runtime.safe_hdf5 import dataset_shape, open_hdf5, read_array
 
-    try:
-        with open_hdf5(path, "map file") as f:
-            if f.attrs.get("format") != MAP_FORMAT:
-                raise MeshError(path, f"not a tritex map file (expected format {MAP_FORMAT})")
-            shape = dataset_shape(f, "target_vertices", path)
-            if target_vertices is not None and shape[:1] != (target_vertices,):
-                raise MeshError(path, f"the map was made for another target mesh ({shape[0] if shape else 0:,} spectral vertices, "
-                                      f"this one has {target_vertices:,}); recompute it with `tritex correspond`")
-            vertices = read_array(f, "target_vertices", path, (None, 3), "f")
-            n = len(vertices)
-            data = {"target_vertices": vertices, "source_face": read_array(f, "source_face", path, (n,), "iu")}
-            data |= {k: read_array(f, k, path, (n, 3), "f") for k in ("source_bary", "source_points", "displacement")}
-            data |= {"fmap": read_array(f, "fmap", path, (None, None), "f"),
-                     "target_to_source": read_array(f, "target_to_source", path, (4, 4), "f"),
-                     "affine": read_array(f, "affine", path, (4, 4), "f"),
-                     "allowed": read_array(f, "allowed", path, (None, None), "b")}
-            start, torn, residual = str(f.attrs["start"]), float(f.attrs["torn"]), float(f.attrs["residual"])
-            energies = {str(k): float(v) for k, v in json.loads(f.attrs["energies"]).items()}
-            warnings = json.loads(f.attrs.get("warnings", "[]"))
-    except MeshError:
-        raise
-    except Exception as exc:
-        raise MeshError(path, f"not a readable map file ({type(exc).__name__})") from None
+    with open_hdf5(path, "map file") as f:
+        if f.attrs.get("format") != MAP_FORMAT:
+            raise MeshError(path, f"not a tritex map file (expected format {MAP_FORMAT})")
+        shape = dataset_shape(f, "target_vertices", path)
+        if target_vertices is not None and shape[:1] != (target_vertices,):
+            raise MeshError(path, f"the map was made for another target mesh ({shape[0] if shape else 0:,} spectral vertices, "
+                                  f"this one has {target_vertices:,}); recompute it with `tritex correspond`")
+        vertices = read_array(f, "target_vertices", path, (None, 3), "f")
+        n = len(vertices)
+        data = {"target_vertices": vertices, "source_face": read_array(f, "source_face", path, (n,), "iu")}
+        data |= {k: read_array(f, k, path, (n, 3), "f") for k in ("source_bary", "source_points", "displacement")}
+        data |= {"fmap": read_array(f, "fmap", path, (None, None), "f"),
+                 "target_to_source": read_array(f, "target_to_source", path, (4, 4), "f"),
+                 "affine": read_array(f, "affine", path, (4, 4), "f"),
+                 "allowed": read_array(f, "allowed", path, (None, None), "b")}
+        start, torn, residual = str(f.attrs["start"]), float(f.attrs["torn"]), float(f.attrs["residual"])
+        energies = {str(k): float(v) for k, v in json.loads(f.attrs["energies"]).items()}
+        warnings = json.loads(f.attrs.get("warnings", "[]"))
     if not all(np.all(np.isfinite(data[k])) for k in ("target_vertices", "source_bary", "source_points", "fmap",
                                                         "target_to_source", "affine", "displacement")):
         raise MeshError(path, "map holds non-finite values")

@@ -99,16 +99,25 @@ def area_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int 
     return np.asarray(points), face_normals(vertices, faces)[face], np.full(count, mesh.area / count)
 
 
-def _pairs(query, query_normals, tree, ref_normals, settings: RegisterSettings):
-    """For every query point: its nearest reference point whose normal agrees (else the nearest), and
-    whether the normals agree."""
-    k = min(settings.neighbours, tree.n)
+def _pairs(query, query_normals, tree, ref_normals, settings: RegisterSettings, features=None):
+    """For every query point: its nearest reference point whose normal agrees (else the nearest), the distance,
+    and whether the normals agree.
+
+    `features` ((query, reference) unit learned rows) with a `feature_weight`: among the `feature_candidates`
+    nearest, the agreeing partner minimising distance plus `feature_weight` * (1 - cosine), so a tail's point
+    pairs with the source's tail, not with the haunch beside it.
+    """
+    by_feature = features is not None and settings.feature_weight > 0
+    k = min(settings.feature_candidates if by_feature else settings.neighbours, tree.n)
     dist, idx = tree.query(query, k=k)
     dist, idx = dist.reshape(len(query), k), idx.reshape(len(query), k)
     agree = (ref_normals[idx] * query_normals[:, None, :]).sum(axis=2) >= settings.normal_agreement
-    first = np.where(agree.any(axis=1), np.argmax(agree, axis=1), 0)
+    cost = dist
+    if by_feature:
+        cost = dist + settings.feature_weight * (1.0 - np.einsum("nkd,nd->nk", features[1][idx], features[0]))
+    best = np.where(agree.any(axis=1), np.argmin(np.where(agree, cost, np.inf), axis=1), 0)
     rows = np.arange(len(query))
-    return idx[rows, first], dist[rows, first], agree[rows, first]
+    return idx[rows, best], dist[rows, best], agree[rows, best]
 
 
 def _closest(query, query_normals, surface, tree, points, normals, settings: RegisterSettings):
@@ -195,21 +204,6 @@ def _rigid_edges(rel, current, edges, affine):
     return 0.5 * np.einsum("eij,ej->ei", rot[edges[:, 0]] + rot[edges[:, 1]], rest), rest
 
 
-def _feature_pairs(query, query_normals, query_features, tree, ref_normals, ref_features, settings: RegisterSettings):
-    """Like `_pairs`, but among the `feature_candidates` nearest the partner minimising distance plus
-    `feature_weight` * (1 - cosine of the learned features), normals agreeing first: a tail's point pairs with the
-    source's tail, not with the haunch beside it."""
-    k = min(settings.feature_candidates, tree.n)
-    dist, idx = tree.query(query, k=k)
-    dist, idx = dist.reshape(len(query), k), idx.reshape(len(query), k)
-    agree = (ref_normals[idx] * query_normals[:, None, :]).sum(axis=2) >= settings.normal_agreement
-    cosine = np.einsum("nkd,nd->nk", ref_features[idx], query_features)
-    cost = dist + settings.feature_weight * (1.0 - cosine) + np.where(agree, 0.0, 1e3)
-    best = np.argmin(cost, axis=1)
-    rows = np.arange(len(query))
-    return idx[rows, best], dist[rows, best], agree[rows, best]
-
-
 def _weights(distance, agree, area, scale):
     w = area * np.minimum(1.0, scale / np.maximum(distance, 1e-12))
     return np.where(agree, w, 0.1 * w)
@@ -254,6 +248,14 @@ class SourceSurface:
     features: np.ndarray | None = None  # (samples, d) unit learned features of the samples, for feature-aware pairing
 
 
+def nearest_rows_of(points: np.ndarray, rows: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """`rows` (one per point) read at each query point's nearest point: learned features carried from the spectral
+    vertices to the source's area samples and to the loose pieces the registration appends."""
+    from scipy.spatial import cKDTree
+
+    return np.asarray(rows, np.float64)[cKDTree(points).query(query)[1]]
+
+
 def source_surface(vertices: np.ndarray, faces: np.ndarray, settings: RegisterSettings, learned=None) -> SourceSurface:
     """`learned` ((m, 3) points, (m, d) unit features there, e.g. the spectral mesh's vertices): each sample takes
     the features of the point nearest it."""
@@ -261,9 +263,7 @@ def source_surface(vertices: np.ndarray, faces: np.ndarray, settings: RegisterSe
 
     surface = (np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64))
     points, normals, area = area_samples(*surface, settings.samples)
-    features = None
-    if learned is not None:
-        features = np.asarray(learned[1], np.float64)[cKDTree(learned[0]).query(points)[1]]
+    features = None if learned is None else nearest_rows_of(learned[0], learned[1], points)
     return SourceSurface(surface, points, normals, area, cKDTree(points), features)
 
 
@@ -279,8 +279,11 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
     stretched copy, and nowhere where it swapped two parts; the last stages fit the surfaces alone, so
     a target that lies on its source (a remeshed copy) is a fixed point: both pairings are exact there.
     `target_features` (unit learned features of every target vertex) with `source.features` and a `feature_weight`
-    pair points by place and feature in the first `feature_stages` (`_feature_pairs`), among the samples and vertices.
+    pair points by place and feature in the first `feature_stages` (`_pairs`), among the samples and vertices.
     """
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
     surface, points, normals, area, source_tree = source.surface, source.points, source.normals, source.area, source.tree
     faces = np.ascontiguousarray(target.faces, np.int64)
     base = apply_affine(start, target.vertices)
@@ -312,13 +315,9 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
         for _ in range(settings.rounds):
             normals_t = vertex_normals(current, target.faces)
             if by_feature:
-                from scipy.spatial import cKDTree
-                import scipy.sparse as sp
-
-                idx, d_f, ok_f = _feature_pairs(current, normals_t, target_features, source_tree, normals, source.features, settings)
+                idx, d_f, ok_f = _pairs(current, normals_t, source_tree, normals, settings, (target_features, source.features))
                 near = points[idx]
-                idx_b, d_b, ok_b = _feature_pairs(points, normals, source.features, cKDTree(current), normals_t, target_features,
-                                                  settings)
+                idx_b, d_b, ok_b = _pairs(points, normals, cKDTree(current), normals_t, settings, (source.features, target_features))
                 back = sp.csr_matrix((np.ones(len(points)), (np.arange(len(points)), idx_b)), shape=(len(points), len(current)))
             else:
                 near, d_f, ok_f = _closest(current, normals_t, surface, source_tree, points, normals, settings)
