@@ -17,6 +17,15 @@ DEMO = REPO / "resources" / "demo"
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
+def pytest_assertrepr_compare(op, left, right):
+    """Two long byte or text strings that differ: their lengths and the first differing index, not pytest's
+    difflib diff, which is quadratic (hours for two feature files) and ran CI past its limit."""
+    if op == "==" and type(left) is type(right) and isinstance(left, (bytes, str)) and max(len(left), len(right)) > 10_000:
+        first = next((i for i, (a, b) in enumerate(zip(left, right)) if a != b), min(len(left), len(right)))
+        return [f"{type(left).__name__} of {len(left):,} and {len(right):,} items differ, first at index {first:,}"]
+    return None
+
+
 def shared_mesh(rel: str) -> Path:
     """A real mesh from the collection the repo carries (resources/meshes); a missing one fails the test."""
     path = MESHES / rel
