@@ -7,7 +7,10 @@ each stage timed: normalize, simplify (to the preset's 10k faces), features (geo
 Laplacian spectrum), learned features (fmap with the preset's `correspond.learned`, ULRSSM's checkpoint
 for fish; the source's made beforehand), correspondence (fmap, and nn for its automatic alignment), colour
 field and bake 512^2 with export. "fmap, axiomatic" is fmap with `correspond.learned: none`. `end to end` is their sum: a raw file in, a textured GLB out, as
-`tritex transfer --method fmap` does it.
+`tritex transfer --method fmap` does it. `× calibration` is that sum over this run's calibration
+(benchmarks/calibrate.py, measured first), so the figure carries to another machine; the learned-correspondence
+issue's goal is a 20k-face target in at most 8× with the default method. tritex has no per-pair test-time
+adaptation, so there is no "adaptation on" row.
 
 Run: .venv/bin/python benchmarks/bench_fmap_speed.py [--quick] [--sizes 5000 20000 80000]
 Time it on an idle machine: a second CPU-bound process slows every stage.
@@ -33,6 +36,7 @@ def main(argv=None):
     p.add_argument("--sizes", type=int, nargs="+", help="target face counts (default 5000 20000 80000)")
     a = p.parse_args(argv)
     benchenv.set_threads(a.threads)
+    reporting.calibration()  # first, before any stage warms a cache
 
     from tritex.transfer.bake import export_glb
     from tritex.config.loading import resolve
@@ -104,15 +108,16 @@ def main(argv=None):
             total = sum(r["seconds"] for r in stages.rows)
             row = {"faces": len(load_mesh(raw).faces), "method": label,
                    **{r["stage"]: r["seconds"] for r in stages.rows}, "end to end s": total,
+                   "× calibration": reporting.times_calibration(total),
                    "peak_rss_mb": max(r["peak_rss_mb"] for r in stages.rows)}
             rows.append(row)
             print(f"{faces} faces {label}: {total:.2f} s", flush=True)
     columns = ["faces", "method", "normalize", "simplify", "features + spectrum", "learned features", "correspondence", "align (features again)",
-               "field + bake + export", "end to end s", "peak_rss_mb"]
+               "field + bake + export", "end to end s", "× calibration", "peak_rss_mb"]
     for r in rows:
         r.setdefault("align (features again)", 0.0)
         r.setdefault("learned features", 0.0)
-    digits = {c: 2 for c in columns[2:-1]} | {"peak_rss_mb": 0}
+    digits = {c: 2 for c in columns[2:-1]} | {"× calibration": 1, "peak_rss_mb": 0}
     markdown = [
         "# fmap and nn speed per target",
         "Source Blub, prepared beforehand; targets: bent Blub at each face count; seconds per stage, in process.",

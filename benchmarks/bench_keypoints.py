@@ -7,7 +7,9 @@ so both directions count), the source is position-coded (`tritex.eval.probe`: li
 coordinates) and transferred by each method to the target; the colour at each target keypoint decodes
 to a source point, scored against the source's keypoint of the same name.
 Methods:
-  fmap           the dense correspondence (`tritex transfer --method fmap`), the preset's default
+  fmap           the dense correspondence (`tritex transfer --method fmap`), the preset's default, with the
+                 descriptor of the cpu preset's `correspond.learned` (ULRSSM's checkpoint for the category's kind;
+                 each mesh's learned features made once, as the workflow's learned stage makes them), or --learned
   spectral map   the map's first step alone (the functional map's precise images, before the
                  registration, the starts and the pieces): what fmap was before the cross-instance issue
   nn             nearest source sample in feature space (`--method nn`), in the canonical frame both meshes
@@ -59,7 +61,7 @@ PARTS_FILE = benchenv.MESHES / "parts.yaml"
 KEYPOINT_CLASSES = {"tail": "tail tip", "ear": "ear or horn", "fin": "fin", "dorsal": "fin", "ventral": "fin", "hand": "hand",
                     "foot": "foot", "nose": "nose or beak", "beak": "nose or beak", "wing": "wing tip", "head": "head top"}
 PAIR_MODULES = caches.PREPARE_MODULES + ["tritex.transfer.apply", "tritex.transfer.correspond", "tritex.transfer.register", "tritex.transfer.pieces",
-                                         "tritex.eval.probe"]
+                                         "tritex.eval.probe", "tritex.features.learned", "tritex.features.ulrssm"]
 
 
 def load_collection() -> dict[str, dict]:
@@ -116,6 +118,7 @@ def main(argv=None):
     p = benchenv.parser(__doc__, "keypoints")
     p.add_argument("--categories", nargs="+", help="only these categories (default: all)")
     p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=METHODS)
+    p.add_argument("--learned", help="correspond.learned for the maps (auto, none, or a checkpoint; default: the cpu preset's)")
     a = p.parse_args(argv)
     benchenv.set_threads(a.threads)
 
@@ -126,8 +129,11 @@ def main(argv=None):
     from tritex.eval.probe import position_coded
     from tritex.transfer.source_asset import SourceAsset
 
+    from tritex.config.settings import learned_checkpoint
+
     resolved = resolve({"preset": "cpu"})
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
+    setting = a.learned or resolved["correspond"]["learned"]
     work = Path(a.out) / "work" / "keypoints"
     entries = {n: e for n, e in load_collection().items() if not a.categories or e["category"] in a.categories}
     if a.quick:
@@ -138,18 +144,20 @@ def main(argv=None):
     prepared = {n: prepare(n, e, work, resolved["simplify"]["faces"], fcfg) for n, e in sorted(entries.items())}
     probes = {n: SourceAsset(position_coded(load_mesh(files[0])), read_features(files[1]), str(files[1]))
               for n, files in prepared.items()}
+    checkpoints = {n: learned_checkpoint(setting, e["category"]) for n, e in entries.items()}
+    learned = {n: learned_rows(prepared[n][1], checkpoints[n]) for n in sorted(entries)}
 
     rows, seconds, found, residual, folders = [], {m: 0.0 for m in ("map", *a.methods)}, {}, {}, {}
     for s in sorted(entries):
         for t in sorted(entries):
             if s == t or entries[s]["category"] != entries[t]["category"]:
                 continue
-            cached = pair_folder(work, s, t, entries, a.methods)
+            cached = pair_folder(work, s, t, entries, checkpoints[s])
             complete = all((cached / f).exists() for f in ("rows.json", "map.h5", "samples.npz"))
             pair = json.loads((cached / "rows.json").read_text()) if complete else None
             missing = [m for m in a.methods if pair is None or m not in {r["method"] for r in pair["rows"]}]
             if missing:  # a new pair, or one cached by a run of other methods: its map is reused
-                pair = score_pair(s, t, entries, probes, missing, cached, pair)
+                pair = score_pair(s, t, entries, probes, missing, cached, pair, (learned[s], learned[t]) if checkpoints[s] else None)
             pair = dict(pair, rows=[r for m in a.methods for r in pair["rows"] if r["method"] == m])
             folders[s, t] = cached
             rows += [{**r, "via": r.get("via", "")} for r in pair["rows"]]
@@ -157,7 +165,7 @@ def main(argv=None):
                 seconds[key] += pair["seconds"].get(key, 0.0)
             found[s, t], residual[s, t] = pair["found"], pair["rows"][0]["residual"]
 
-    routed, oracle = composed_rows(entries, probes, work, found, residual, a.methods, lambda s, t: rows_of(rows, s, t))
+    routed, oracle = composed_rows(entries, probes, folders, found, residual, a.methods, lambda s, t: rows_of(rows, s, t))
     rows += routed
     methods = [*a.methods, *([COMPOSED] if routed else [])]
     per_part = add_part_scores(rows, entries, probes, folders)
@@ -170,7 +178,8 @@ def main(argv=None):
           "\n\n### PCK@10 % by keypoint class\n\n", reporting.table(classes, digits=dict.fromkeys(methods, 2)),
           "\n\n### Pairs\n\n", reporting.table(shown, digits={"pck5": 2, "pck10": 2, "mean error": 3, "torn": 3, "residual": 4, "parts": 3}),
           "\n\n", reporting.machine_markdown(), "\n"]
-    values = {"oracle_path_pck10": oracle, "seconds": seconds, "pairs": len(rows) // max(len(methods), 1), "samples": SAMPLES,
+    values = {"descriptor": {c: checkpoints[n] or "axiomatic" for n, c in ((n, e["category"]) for n, e in entries.items())},
+              "oracle_path_pck10": oracle, "seconds": seconds, "pairs": len(rows) // max(len(methods), 1), "samples": SAMPLES,
               "overall": {r["method"]: r for r in summary if r["category"] == "ALL (mean of categories)"},
               "parts": {r["method"]: {"mean": r["mean"], "min pair": r["min pair"]} for r in parts if r["category"].startswith("ALL")}}
     name = "keypoints" if not a.categories else "keypoints_" + "_".join(sorted(set(a.categories)))
@@ -179,12 +188,27 @@ def main(argv=None):
                                    reporting.Table("classes", classes), reporting.Table("pairs", shown)])
 
 
-def pair_folder(work: Path, s: str, t: str, entries: dict, methods=None) -> Path:
+def learned_rows(features_path: Path, checkpoint: str | None):
+    """The learned features at a prepared mesh's spectral vertices (made once beside its feature file), or None."""
+    from tritex.features.learned import learned_file, read_learned
+    from tritex.features.store import read_features
+
+    if checkpoint is None:
+        return None
+    path = features_path.parent / f"learned_{checkpoint}.h5"
+    if not path.exists():
+        learned_file(features_path, path, checkpoint)
+    return read_learned(path, len(read_features(features_path).spectral.vertices))[0]
+
+
+def pair_folder(work: Path, s: str, t: str, entries: dict, checkpoint: str | None = None) -> Path:
     """Where one pair's map, rows and decoded samples are cached, keyed by the code that makes them (read once a
-    run: code edited while it runs does not move the pairs it has written). Every method's rows share the folder:
-    a run of more methods adds theirs (`methods` is not part of the key)."""
-    return work / "pairs" / caches.cache_key({"source": s, "target": t, "samples": SAMPLES,
-                                              "entries": [entries[s], entries[t]], "code": _pair_code()}, [])
+    run: code edited while it runs does not move the pairs it has written) and the map's descriptor (`checkpoint`,
+    None for the axiomatic one). Every method's rows share the folder: a run of more methods adds theirs."""
+    settings = {"source": s, "target": t, "samples": SAMPLES, "entries": [entries[s], entries[t]], "code": _pair_code()}
+    if checkpoint is not None:
+        settings["learned"] = checkpoint
+    return work / "pairs" / caches.cache_key(settings, [])
 
 
 @functools.lru_cache(maxsize=1)
@@ -196,11 +220,12 @@ def _npz_key(method: str) -> str:
     return method.replace(" ", "_")
 
 
-def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Path, earlier: dict | None) -> dict:
+def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Path, earlier: dict | None, learned=None) -> dict:
     """One pair's map (saved as map.h5 beside its rows, for the maps through the category), the scores of
     `methods`, fmap's decoded keypoints, and the source points the target's SAMPLES area-weighted points decode
     to under each method (samples.npz, for the part scores). `earlier`: the pair as a run of other methods
-    cached it, whose map, rows and samples are kept and added to."""
+    cached it, whose map, rows and samples are kept and added to. `learned`: the source's and the target's learned
+    rows, the map's descriptor (None: the axiomatic one)."""
     import contextlib
     import io
 
@@ -219,7 +244,7 @@ def score_pair(s: str, t: str, entries: dict, probes: dict, methods, cached: Pat
     start = time.perf_counter()
     if earlier is None:
         with contextlib.redirect_stderr(io.StringIO()):  # each fallback's warning; the scores say enough
-            dense = correspondence(probes[s].features, probes[t].features, probes[s].path, probes[t].path)
+            dense = correspondence(probes[s].features, probes[t].features, probes[s].path, probes[t].path, learned=learned)
         pair_seconds["map"] = time.perf_counter() - start
     else:
         dense = load_dense_map(cached / "map.h5", probes[s], probes[t].features)
@@ -272,7 +297,7 @@ def rows_of(rows: list[dict], s: str, t: str) -> dict:
 COMPOSED = "fmap via the category"
 
 
-def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual: dict, methods, pair_rows) -> list[dict]:
+def composed_rows(entries: dict, probes: dict, folders: dict, found: dict, residual: dict, methods, pair_rows) -> list[dict]:
     """fmap through one intermediate mesh m of the category (t -> m -> s) where both maps' residuals are below
     the direct map's (the path of least distortion, a path's distortion its worse map's), the residual being
     the registration's own fit.
@@ -296,7 +321,7 @@ def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual
 
     def field(s, m):  # the s <- m map's colour field
         if (s, m) not in cache:
-            dense = load_dense_map(pair_folder(work, s, m, entries, methods) / "map.h5", probes[s], probes[m].features)
+            dense = load_dense_map(folders[s, m] / "map.h5", probes[s], probes[m].features)
             cache[s, m] = target_field(None, probes[m].features, "fmap", "none", probes[s], "none", dense)
         return cache[s, m]
 
@@ -307,7 +332,7 @@ def composed_rows(entries: dict, probes: dict, work: Path, found: dict, residual
         return dict(zip(names, points))
 
     def carried_samples(s, m, t):  # t's samples through m onto s
-        with np.load(pair_folder(work, m, t, entries, methods) / "samples.npz") as z:
+        with np.load(folders[m, t] / "samples.npz") as z:
             on_m = z[_npz_key("fmap")]
         with contextlib.redirect_stderr(io.StringIO()):
             return decoded(field(s, m)(on_m))

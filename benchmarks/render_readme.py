@@ -165,13 +165,23 @@ def correspondence_missing(res):
             "made: their rows are missing, not zero).")
 
 
-def fmap_speed_goal(res, goal_s=20.0):
+def fmap_speed_goal(res, goal_s=20.0, goal_times=8.0):
+    """The 20k-face target's end-to-end time: seconds against the first speed issue's 20 s, and multiples of
+    the run's calibration against the learned-correspondence issue's 8× (files that predate the column: seconds)."""
     table = rows(_table(res, "fmap_speed", "stages"))
     near = min({int(r["faces"]) for r in table}, key=lambda f: abs(f - 20000))
-    sel = {r["method"]: float(r["end to end s"]) for r in table if int(r["faces"]) == near}
-    verdict = "under" if all(t <= goal_s for t in sel.values()) else "over"
-    return (f"A {near}-face target takes {sel['fmap']:.2f} s end to end with fmap and {sel['nn']:.2f} s with nn: "
-            f"{verdict} the {goal_s:.0f} s goal.")
+    sel = {r["method"]: r for r in table if int(r["faces"]) == near}
+    seconds = {m: float(r["end to end s"]) for m, r in sel.items()}
+    verdict = "under" if all(t <= goal_s for t in seconds.values()) else "over"
+    if "× calibration" not in sel["fmap"]:
+        return (f"A {near}-face target takes {seconds['fmap']:.2f} s end to end with fmap and {seconds['nn']:.2f} s with nn: "
+                f"{verdict} the {goal_s:.0f} s goal.")
+    times = {m: float(r["× calibration"]) for m, r in sel.items()}
+    within = "within" if times["fmap"] <= goal_times else "over"
+    return (f"A {near}-face target takes {seconds['fmap']:.2f} s end to end with fmap on learned features "
+            f"({times['fmap']:.1f}× this run's calibration: {within} the {goal_times:.0f}× goal), "
+            f"{seconds['fmap, axiomatic']:.2f} s ({times['fmap, axiomatic']:.1f}×) with fmap on the axiomatic descriptor "
+            f"and {seconds['nn']:.2f} s ({times['nn']:.1f}×) with nn; {verdict} the {goal_s:.0f} s goal by seconds.")
 
 
 def _mean(table_rows: list[dict], column: str) -> float:
