@@ -159,6 +159,7 @@ def write_results(name: str, tables=(), values: dict | None = None, quick: bool 
     machine = machine_description()
     command = " ".join(["benchmarks/" + Path(sys.argv[0]).name, *sys.argv[1:]])
     command = command.replace(str(REPO) + "/", "")  # the checkout's own paths, relative
+    command = " ".join("<scratch folder>" if word.startswith("/") else word for word in command.split(" "))
     doc = {
         "benchmark": name,
         "source": f"measured by {command}",
