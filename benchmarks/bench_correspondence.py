@@ -11,7 +11,8 @@ neck, a fatter body, a shorter tail, a larger head: parts stretched 1.4-1.6 time
 itself (self-transfer). Each mesh is a source; its targets are its own bare deformed copies, prepared
 like the workflow prepares them (normalize, simplify, geometric features with the spectrum), coloured,
 baked at 512^2 and written in the target's original frame. Methods:
-  fmap          the dense correspondence (`tritex transfer --method fmap`)
+  fmap          the dense correspondence (`tritex transfer --method fmap`), its spectral map from the cpu
+                preset's descriptor (`correspond.learned`, --learned to choose; learned files made once per mesh)
   nn            nearest source sample in feature space, after the automatic alignment
                 (`--method nn --align auto`, no model)
   nn, no align  the same without the alignment (rotated targets only, unless --no-align-row)
@@ -127,6 +128,7 @@ def main(argv=None):
     p.add_argument("--cached-only", action="store_true",
                    help="report only the targets whose scores are cached for this code (no computing); lists the rest")
     p.add_argument("--no-align-row", action="store_true", help="score nn without alignment on every target (default: rotated ones)")
+    p.add_argument("--learned", help="correspond.learned for the maps (auto, none, or a checkpoint; default: the cpu preset's)")
     a = p.parse_args(argv)
     benchenv.set_threads(a.threads)
 
@@ -144,6 +146,7 @@ def main(argv=None):
     from tritex.transfer.network_field import load_model
     from tritex.geometry.stages import read_frame
     from tritex.transfer.apply import transfer_one
+    from tritex.config.settings import learned_checkpoint
 
     names = a.meshes or (["blub", "spot", "bob", "kenney"] if a.quick else sorted(TEXTURED))
     deformations = a.deformations or (["bend", "bend_rotate"] if a.quick else DEFORMATIONS)
@@ -154,9 +157,10 @@ def main(argv=None):
     fcfg = FeatureConfig(backends=resolved["features"]["backend"])
     faces = resolved["simplify"]["faces"]
     settings = Bake(**resolved["bake"])
+    setting = a.learned or resolved["correspond"]["learned"]
     rows, timings, missing = [], [], []
     key = caches.cache_key({"size": size, "bake": resolved["bake"], "faces": faces, "features": repr(fcfg), "rotate": ROTATE,
-                            "canonical": load_collection()}, SCORED_MODULES)
+                            "canonical": load_collection(), "learned": setting}, SCORED_MODULES)
     rotations = {e["file"]: e["rotate_y"] for e in load_collection().values()}
     for name in names:
         category, rel = TEXTURED[name]
@@ -181,6 +185,8 @@ def main(argv=None):
         for r in manifest:
             r["gt"], r["bare"] = gt_dir / r["gt"], gt_dir / r["bare"]
         source_files = prepare(canonical, work / "prepared" / name, fcfg, faces)
+        checkpoint = learned_checkpoint(setting, category)  # the maps' descriptor, as the workflow's for the category
+        source_learned = caches.learned_beside(source_files[1], checkpoint)
         source = SourceAsset.load(source_files[0], source_files[1])
         point_field = nearest_point(source.mesh)
         model = None
@@ -201,6 +207,7 @@ def main(argv=None):
             prepared = prepare(bare, work / "prepared" / f"{name}__{deformation}", fcfg, faces)
             results.mkdir(parents=True, exist_ok=True)
             first_row, first_timing = len(rows), len(timings)
+            learned_files = (source_learned, caches.learned_beside(prepared[1], checkpoint)) if checkpoint else None
             runs = [("fmap", "fmap", "none", None), ("nn", "nn", "auto", None)]
             if a.no_align_row or deformation in ROTATED_PAIRS:
                 runs.append(("nn, no align", "nn", "none", None))
@@ -209,7 +216,8 @@ def main(argv=None):
             for label, method, align, m in runs:
                 glb = results / f"{label.replace(', ', '_').replace(' ', '_')}.glb"
                 start = time.perf_counter()
-                transfer_one(m, *prepared, glb, method, settings, "none", source, align)
+                transfer_one(m, *prepared, glb, method, settings, "none", source, align, checkpoint=checkpoint,
+                             learned_files=learned_files)
                 timings.append({"source": name, "target": deformation, "method": label, "seconds": time.perf_counter() - start})
                 rows.append(scored(category, name, deformation, label, evaluate_pair(source_files[0], glb, prepared[2], gt, size)))
             glb = results / "nearest_point.glb"
@@ -299,7 +307,9 @@ def main(argv=None):
         "## Machine", reporting.machine_markdown(),
     ]
     reporting.write_report(out, "correspondence", markdown, {"": summary, "pairs": reporting.fmt_rows(rows, digits)},
-                           values={"not_measured": missing}, quick=a.quick, sep="\n\n")
+                           values={"not_measured": missing, "descriptor": {TEXTURED[n][0]: learned_checkpoint(setting, TEXTURED[n][0])
+                                                                           or "axiomatic" for n in names}},
+                           quick=a.quick, sep="\n\n")
 
 
 if __name__ == "__main__":

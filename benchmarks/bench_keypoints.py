@@ -189,16 +189,12 @@ def main(argv=None):
 
 
 def learned_rows(features_path: Path, checkpoint: str | None):
-    """The learned features at a prepared mesh's spectral vertices (made once beside its feature file), or None."""
-    from tritex.features.learned import learned_file, read_learned
+    """The learned features at a prepared mesh's spectral vertices (`caches.learned_beside`), or None."""
+    from tritex.features.learned import read_learned
     from tritex.features.store import read_features
 
-    if checkpoint is None:
-        return None
-    path = features_path.parent / f"learned_{checkpoint}.h5"
-    if not path.exists():
-        learned_file(features_path, path, checkpoint)
-    return read_learned(path, len(read_features(features_path).spectral.vertices))[0]
+    path = caches.learned_beside(features_path, checkpoint)
+    return None if path is None else read_learned(path, len(read_features(features_path).spectral.vertices))[0]
 
 
 def pair_folder(work: Path, s: str, t: str, entries: dict, checkpoint: str | None = None) -> Path:

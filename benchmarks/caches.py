@@ -66,3 +66,16 @@ def tiny_model(work: Path, source_path, steps: int, view_bank: int = 12, threads
 def shared_tiny_model(out_dir, quick: bool) -> Path:
     """The tiny Spot model that bench_stages and bench_scaling share (results/bench/work/tiny_model)."""
     return tiny_model(Path(out_dir) / "work" / "tiny_model", mesh_file("quadrupeds/spot_cow.glb"), steps=2 if quick else 10)
+
+
+def learned_beside(features_path: Path, checkpoint: str | None) -> Path | None:
+    """A prepared mesh's learned feature file by `checkpoint`, made once beside its feature file as the
+    workflow's learned stage makes it; None for the axiomatic descriptor."""
+    from tritex.features.learned import learned_file
+
+    if checkpoint is None:
+        return None
+    path = Path(features_path).parent / f"learned_{checkpoint}.h5"
+    if not path.exists():
+        learned_file(features_path, path, checkpoint)
+    return path

@@ -21,7 +21,7 @@ from tritex.geometry.mesh import Mesh
 from tritex.geometry.mesh_io import load_mesh
 from tritex.geometry.stages import normalize_file, simplify_file
 from tritex.runtime.errors import MeshError
-from tritex.transfer.correspond import read_map
+from tritex.transfer.correspond import read_map, write_map
 
 
 @pytest.fixture(scope="module")
@@ -109,10 +109,17 @@ def test_the_learned_rows_are_the_spectral_maps_descriptor(fish, monkeypatch):
     seen, fit = [], module.functional_map
     monkeypatch.setattr(module, "functional_map", lambda s, a, t, b, settings: seen.append((a, b)) or fit(s, a, t, b, settings))
     source, target = read_features(fish / "clownfish.h5"), read_features(fish / "shark.h5")
-    rows = read_learned_pair(fish / "smal" / "clownfish.h5", fish / "smal" / "shark.h5", len(source.spectral.vertices),
-                             len(target.spectral.vertices))
-    dense = correspondence(source, target, learned=rows)
+    rows, checkpoint = read_learned_pair(fish / "smal" / "clownfish.h5", fish / "smal" / "shark.h5", len(source.spectral.vertices),
+                                         len(target.spectral.vertices))
+    dense = correspondence(source, target, learned=rows, checkpoint=checkpoint)
     assert len(seen) == 1 and seen[0][0] is rows[0] and seen[0][1] is rows[1]
+    assert checkpoint == "smal" and dense.descriptor == "smal"
+    write_map(fish / "recorded.h5", dense)
+    assert read_map(fish / "recorded.h5").descriptor == "smal"  # the map file says what it was fitted from
+    with h5py.File(fish / "recorded.h5", "a") as f:
+        del f.attrs["descriptor"]
+    with pytest.raises(MeshError, match="records no descriptor"):
+        read_map(fish / "recorded.h5")
     assert len(dense.source_points) == len(target.spectral.vertices) and np.isfinite(dense.source_points).all()
     with pytest.raises(ValueError, match="do not fit the spectral meshes"):
         correspondence(source, target, learned=rows[::-1])
@@ -125,18 +132,44 @@ def test_correspond_refuses_learned_files_of_other_meshes_naming_them(fish):
     assert swapped.stderr.strip().splitlines()[-1].startswith(f"tritex correspond: error: {fish / 'smal' / 'shark.h5'}: made for another mesh")
     alone = correspond(fish, fish / "alone.h5", "--learned-source", fish / "smal" / "clownfish.h5")
     assert alone.returncode == 1 and "go together" in alone.stderr and not (fish / "alone.h5").exists()
+    files = ("--learned-source", fish / "smal" / "clownfish.h5", "--learned-target", fish / "smal" / "shark.h5")
+    both = correspond(fish, fish / "both.h5", "--learned", "none", *files)
+    assert both.returncode == 1 and "--learned none is the axiomatic descriptor" in both.stderr and not (fish / "both.h5").exists()
+    other = correspond(fish, fish / "other.h5", "--learned", "dt4d", *files)
+    assert other.returncode == 2 and not (fish / "other.h5").exists(), other.stderr
+    assert other.stderr.strip().splitlines()[-1].startswith(
+        f"tritex correspond: error: {fish / 'smal' / 'shark.h5'}: made by checkpoint 'smal', but the map is asked for 'dt4d'")
 
 
-@pytest.mark.slow  # 90 s on the shared 2-core Xeon (load 5): two maps, each fitted in its own process, and a transfer
+@pytest.mark.parametrize("flags, expected", [([], "dt4d"), (["--kind", "fish"], "smal"), (["--learned", "dt4d", "--kind", "fish"], "dt4d"),
+                                             (["--learned", "none"], None)])
+def test_a_raw_transfer_by_hand_maps_from_the_presets_descriptor_unless_told(fish, monkeypatch, flags, expected):
+    """`tritex transfer` onto a raw file computes its map in the process: from the preset's `auto` checkpoint
+    (for --kind; an unknown kind's is dt4d), and from the axiomatic channels only when asked."""
+    from tritex import cli
+    from tritex.transfer import apply
+
+    seen = []
+    monkeypatch.setattr(apply, "transfer_raw", lambda *args: seen.append(args[-1]))
+    assert cli.main(["transfer", str(fish / "clownfish.glb"), str(DEMO / "fish" / "shark.glb"), str(fish / "raw.glb"),
+                     "--method", "fmap", "--source-features", str(fish / "clownfish.h5"), *flags]) == 0
+    assert seen == [expected]
+
+
+@pytest.mark.slow  # 90 s on the shared 2-core Xeon (load 5) with two maps; now three, each fitted in its own process, and a transfer
 def test_correspond_maps_from_learned_files_or_the_axiomatic_channels(fish):
     learned = correspond(fish, fish / "learned.h5", "--learned-source", fish / "smal" / "clownfish.h5",
                          "--learned-target", fish / "smal" / "shark.h5")
-    axiomatic = correspond(fish, fish / "axiomatic.h5")
-    assert learned.returncode == 0 and "(learned descriptor)" in learned.stdout, learned.stderr
-    assert axiomatic.returncode == 0 and "(axiomatic descriptor)" in axiomatic.stdout, axiomatic.stderr
+    axiomatic = correspond(fish, fish / "axiomatic.h5", "--learned", "none")
+    by_hand = correspond(fish, fish / "by_hand.h5", "--kind", "fish")  # the preset's auto: smal's rows, computed here
+    assert learned.returncode == 0 and "(descriptor smal)" in learned.stdout, learned.stderr
+    assert axiomatic.returncode == 0 and "(descriptor axiomatic)" in axiomatic.stdout, axiomatic.stderr
+    assert by_hand.returncode == 0 and "(descriptor smal)" in by_hand.stdout, by_hand.stderr
     n = spectral_vertices(fish / "shark.h5")
-    maps = [read_map(fish / f"{kind}.h5", n) for kind in ("learned", "axiomatic")]
+    maps = [read_map(fish / f"{kind}.h5", n) for kind in ("learned", "axiomatic", "by_hand")]
+    assert [m.descriptor for m in maps] == ["smal", "axiomatic", "smal"]
     assert not np.allclose(maps[0].fmap, maps[1].fmap)  # another descriptor, another spectral map
+    np.testing.assert_allclose(maps[2].source_points, maps[0].source_points, atol=1e-9)  # the files' rows, made here
     # a transfer that computes its map (a scene's part) reads the same files, and writes the map it fitted
     transfer = subprocess.run([sys.executable, "-m", "tritex.cli", "transfer", fish / "clownfish.glb", fish / "shark.glb",
                                fish / "shark.out.glb", "--features", fish / "shark.h5", "--frame", fish / "shark.json",
@@ -159,11 +192,12 @@ def test_the_workflow_plans_the_learned_files_of_the_setting(tmp_path):
     assert planned_jobs(dry)["learned"] == 2
     assert shell_commands(dry, "correspond") == [
         "tritex correspond results/features/clownfish.h5 results/features/shark.h5 results/maps/fish/clownfish/shark.h5 "
-        "--learned-source results/learned/dt4d/clownfish.h5 --learned-target results/learned/dt4d/shark.h5 --threads 1 "
+        "--learned dt4d --learned-source results/learned/dt4d/clownfish.h5 --learned-target results/learned/dt4d/shark.h5 --threads 1 "
         "> results/logs/correspond/fish/clownfish/shark.log 2>&1"]
     write_config(tmp_path, config | {"correspond": {"learned": "none"}})
     dry = run_snakemake(tmp_path, "-n", "-p", "--cores", "1")
-    assert "learned" not in planned_jobs(dry) and "--learned" not in shell_commands(dry, "correspond")[0]
+    assert "learned" not in planned_jobs(dry) and "--learned none --threads" in shell_commands(dry, "correspond")[0]
+    assert "--learned-source" not in shell_commands(dry, "correspond")[0]
 
 
 @pytest.mark.slow  # 142 s on the shared 2-core Xeon (load 5): the fmap chain of one pair runs before the dry runs

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from tritex import __version__
-from tritex.config.settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, LEARNED_CHECKPOINTS, PRESETS
+from tritex.config.settings import CPU, DEFAULT_PRESET, DEFAULT_SEED, LEARNED_CHECKPOINTS, LEARNED_CHOICES, PRESETS
 from tritex.transfer.methods import ALIGN_MODES, METHODS, NAMES, PALETTES
 
 LIM, AUG, FEAT, TRI, BAKE, EVAL = CPU.limits, CPU.augment, CPU.features, CPU.triplane, CPU.bake, CPU.evaluation
@@ -257,6 +257,34 @@ def _train(p):
     return run
 
 
+def _descriptor_arguments(p, default: str) -> None:
+    """The spectral map's descriptor, for the commands that compute a correspondence (`_descriptor`)."""
+    p.add_argument("--learned", choices=LEARNED_CHOICES,
+                   help=f"the spectral map's descriptor (correspond.learned; default: {default}, {CPU.correspond.learned} "
+                        "for cpu): auto, ULRSSM's checkpoint for --kind; a checkpoint by name; none, the feature files' "
+                        "axiomatic channels. Without learned files, the rows are computed here")
+    p.add_argument("--kind", help="what the source and target are (quadrupeds, humanoids, fish, birds, ...), for --learned "
+                                  "auto (default: none given, an unknown kind: dt4d)")
+    p.add_argument("--learned-source", help="the source's learned feature file (`tritex learned`), with --learned-target: "
+                                            "the descriptor read instead of computed (default: their checkpoint)")
+    p.add_argument("--learned-target", help="the target's learned feature file, by the same checkpoint")
+
+
+def _descriptor(a, preset_setting: str) -> tuple[str | None, tuple[str, str] | None]:
+    """(checkpoint, learned files) of the descriptor arguments: the checkpoint is None for the axiomatic
+    channels, and for learned files given without --learned (they name their own)."""
+    from tritex.config.settings import learned_checkpoint
+
+    files = (a.learned_source, a.learned_target)
+    if any(files) and not all(files):
+        raise ValueError("--learned-source and --learned-target go together: give both, or neither")
+    if not any(files):
+        return learned_checkpoint(a.learned or preset_setting, a.kind or ""), None
+    if a.learned == "none":
+        raise ValueError("--learned none is the axiomatic descriptor: leave out --learned-source and --learned-target")
+    return (learned_checkpoint(a.learned, a.kind or "") if a.learned else None), files
+
+
 @command("transfer", "colour prepared or raw targets from a source (a trained model, or its prepared files) and bake them to GLB")
 def _transfer(p):
     p.add_argument("model", help="model checkpoint (.pt) for --method network (nn may use one too); for fmap and nn "
@@ -277,9 +305,7 @@ def _transfer(p):
                         f"transfer.align, default: the preset's ({CPU.transfer.align} for cpu) when --source-features is given, else none")
     p.add_argument("--map", dest="map_in", help="a saved correspondence (`tritex correspond`) to use instead of computing one")
     p.add_argument("--map-out", help="save the correspondence computed here (prepared targets)")
-    p.add_argument("--learned-source", help="the source's learned feature file (`tritex learned`): with --learned-target, the "
-                                            "descriptor of a correspondence computed here (prepared targets); else the axiomatic one")
-    p.add_argument("--learned-target", help="the target's learned feature file, by the same checkpoint")
+    _descriptor_arguments(p, "the preset's")
     p.add_argument("--palette", choices=PALETTES,
                    help="source: snap the network's colours to a flat-coloured source's own colours; none: keep them "
                         f"as regressed (transfer.palette, default: the preset's, {CPU.transfer.palette} for cpu)")
@@ -301,7 +327,8 @@ def _transfer(p):
 
         is_checkpoint = a.model.endswith(".pt")
         model = load_model(a.model, a.device) if is_checkpoint else None
-        preset = resolve({"preset": model.checkpoint.get("preset", a.preset) if model is not None else a.preset})["transfer"]
+        preset_name = model.checkpoint.get("preset", a.preset) if model is not None else a.preset
+        preset = resolve({"preset": preset_name})["transfer"]
         from_preset, a.method = a.method is None, a.method or preset["method"]
         source_mesh = a.source_mesh or (None if is_checkpoint else a.model)
         has_source = bool(source_mesh and a.source_features)
@@ -317,18 +344,18 @@ def _transfer(p):
             raise ValueError("--align auto needs the source's files (--source-mesh with a checkpoint, and --source-features)")
         settings = Bake(mode=a.bake_mode, size=a.bake_size, gutter=a.gutter, uv_mode=a.uv_mode)
         a.palette = a.palette or preset["palette"]
-        learned = (a.learned_source, a.learned_target) if a.learned_source or a.learned_target else None
-        if learned and not (all(learned) and a.features):
-            raise ValueError("--learned-source and --learned-target go together, with a prepared target (--features)")
+        checkpoint, files = _descriptor(a, resolve({"preset": preset_name})["correspond"]["learned"])
+        if files and not a.features:
+            raise ValueError("--learned-source and --learned-target are a prepared target's files (with --features)")
         if a.features:
             if a.also:
                 raise ValueError("--also works with raw targets only; prepared targets run one per call")
             transfer_one(model, a.target, a.features, a.frame, a.out, a.method, settings, a.palette, source, align,
-                         a.map_in, a.map_out, learned=learned)
+                         a.map_in, a.map_out, checkpoint=checkpoint, learned_files=files)
             print(f"transferred {a.model} onto {a.target} ({a.method}) -> {a.out}")
             return
         for target, out in [(a.target, a.out), *a.also]:
-            transfer_raw(model, target, out, a.method, settings, a.palette, source, align, a.preset)
+            transfer_raw(model, target, out, a.method, settings, a.palette, source, align, a.preset, checkpoint)
             print(f"transferred {a.model} onto {target} ({a.method}) -> {out}")
 
     return run
@@ -339,26 +366,20 @@ def _correspond(p):
     p.add_argument("source_features", help="the source's feature file (with its spectral group)")
     p.add_argument("target_features", help="the target's feature file")
     p.add_argument("out", help="output map HDF5 (results/maps/{category}/{source}/{target}.h5)")
-    p.add_argument("--learned-source", help="the source's learned feature file (`tritex learned`): with --learned-target, "
-                                            "the spectral map's descriptor; without both, the feature files' axiomatic channels")
-    p.add_argument("--learned-target", help="the target's learned feature file, by the same checkpoint")
+    _descriptor_arguments(p, f"the {DEFAULT_PRESET} preset's")
 
     def run(a):
-        from tritex.transfer.correspond import write_map
-        from tritex.features.learned import read_learned_pair
+        from tritex.features.learned import descriptor_rows
         from tritex.features.store import read_features
+        from tritex.transfer.correspond import write_map
         from tritex.transfer.fmap_field import correspondence
 
-        if (a.learned_source is None) != (a.learned_target is None):
-            raise ValueError("--learned-source and --learned-target go together: give both, or neither for the axiomatic descriptor")
+        checkpoint, files = _descriptor(a, PRESETS[DEFAULT_PRESET].correspond.learned)
         source, target = read_features(a.source_features), read_features(a.target_features)
-        learned = None
-        if a.learned_source:
-            learned = read_learned_pair(a.learned_source, a.learned_target, len(source.require_spectral(a.source_features).vertices),
-                                        len(target.require_spectral(a.target_features).vertices))
-        dense = correspondence(source, target, a.source_features, a.target_features, learned=learned)
+        rows, made_by = descriptor_rows(checkpoint, source, target, a.source_features, a.target_features, files)
+        dense = correspondence(source, target, a.source_features, a.target_features, learned=rows, checkpoint=made_by)
         write_map(a.out, dense)
-        print(f"map of {a.target_features} onto {a.source_features} ({'learned' if learned else 'axiomatic'} descriptor): "
+        print(f"map of {a.target_features} onto {a.source_features} (descriptor {dense.descriptor}): "
               f"start {dense.start}, {100 * dense.torn:.1f}% edges torn -> {a.out}")
 
     return run

@@ -71,13 +71,16 @@ def transfer_one(
     map_h5=None,
     map_out=None,
     label=None,
-    learned=None,
+    checkpoint: str | None = None,
+    learned_files=None,
 ) -> Mesh:
     """Colour one prepared target and write it as GLB in the target's original frame.
 
     `source` (the prepared source) serves nn without a model, fmap, and `align="auto"`;
-    `map_h5` is a saved correspondence (else it is computed when needed, from the source's and the target's
-    learned feature files `learned` when given, `tritex.features.learned`), `map_out` saves it.
+    `map_h5` is a saved correspondence (else it is computed when needed, `map_out` saves it): its descriptor
+    is the ULRSSM `checkpoint`'s learned rows, from the source's and the target's learned feature files
+    `learned_files` when given (made by `checkpoint` when it is named), else computed here
+    (`tritex.features.learned.descriptor_rows`); the axiomatic channels with neither.
     `label` is the file messages name (default `features_h5`; a raw target's own file, whose
     features live in a temporary folder).
     """
@@ -101,12 +104,10 @@ def transfer_one(
         if problem:  # only aligning: the transfer goes on in the target's own frame
             no_map = f"cannot align: {problem}"
         else:
-            rows = None
-            if learned:
-                from tritex.features.learned import read_learned_pair
+            from tritex.features.learned import descriptor_rows
 
-                rows = read_learned_pair(*learned, len(source.features.spectral.vertices), len(features.spectral.vertices))
-            dense = correspondence(source.features, features, source.path, label, learned=rows)
+            rows, made_by = descriptor_rows(checkpoint, source.features, features, source.path, label, learned_files)
+            dense = correspondence(source.features, features, source.path, label, learned=rows, checkpoint=made_by)
     if map_out and dense is not None:
         from tritex.transfer.correspond import write_map
 
@@ -175,8 +176,9 @@ def prepare_raw(target, folder: Path, faces: int, fcfg: FeatureConfig) -> tuple[
 
 def transfer_raw(model: LoadedModel | None, target, out_glb, method: str = CPU.transfer.method, settings: Bake = CPU.bake,
                  palette: str = CPU.transfer.palette, source: SourceAsset | None = None, align: str = CPU.transfer.align,
-                 preset: str = DEFAULT_PRESET) -> Mesh:
-    """The whole per-target chain for a raw file: normalize, simplify, features, field, bake, export.
+                 preset: str = DEFAULT_PRESET, checkpoint: str | None = None) -> Mesh:
+    """The whole per-target chain for a raw file: normalize, simplify, features, field, bake, export; a
+    correspondence's descriptor is the ULRSSM `checkpoint`'s learned rows (None: the axiomatic channels).
 
     fmap refuses a target it cannot map before the chain runs (`correspond.check_mappable_file`)."""
     from tritex.config.loading import resolve
@@ -189,4 +191,5 @@ def transfer_raw(model: LoadedModel | None, target, out_glb, method: str = CPU.t
     fcfg = feature_config_for(model, source)
     with tempfile.TemporaryDirectory(prefix="tritex-transfer-") as tmp:
         prepared = prepare_raw(target, Path(tmp), faces, fcfg)
-        return transfer_one(model, *prepared, out_glb, method, settings, palette, source, align, label=str(target))
+        return transfer_one(model, *prepared, out_glb, method, settings, palette, source, align, label=str(target),
+                            checkpoint=checkpoint)

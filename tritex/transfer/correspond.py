@@ -42,7 +42,7 @@ from tritex.features.spectral import Spectral, locate
 from tritex.transfer.pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels, with_loose_pieces
 from tritex.transfer.register import RegisterSettings, apply_affine, nearest_rows_of, register, source_surface, tips
 
-MAP_FORMAT = "tritex-map/2"
+MAP_FORMAT = "tritex-map/3"  # 3: records its descriptor
 TORN_RATIO = 4.0  # an edge stretched or shrunk by more than this factor is torn
 TORN_SHARE = 0.2  # over this share of torn edges the map warns: above every pair of the keypoint benchmark, whose
 # wrong maps tear no more edges than its right ones (docs/results.md: the torn line); the most torn pair, a right one, tore 17 %
@@ -88,6 +88,7 @@ class DenseMap:
     energies: dict[str, float] = field(default_factory=dict)  # each start's final registration energy
     residual: float = 0.0  # RMS distance of the winning registration's final pairing
     warnings: list[str] = field(default_factory=list)
+    descriptor: str = "axiomatic"  # the spectral map's: the ULRSSM checkpoint whose learned rows it read, or axiomatic
     spectral_points: np.ndarray | None = None  # (n2, 3) the spectral map's images alone, for benchmarks; not saved
 
 
@@ -464,6 +465,7 @@ def write_map(path, dense: DenseMap, attrs: dict | None = None) -> None:
             f.attrs["residual"] = float(dense.residual)
             f.attrs["energies"] = json.dumps(dense.energies, sort_keys=True)
             f.attrs["warnings"] = json.dumps(dense.warnings)
+            f.attrs["descriptor"] = dense.descriptor
             for key, value in (attrs or {}).items():
                 f.attrs[key] = value
 
@@ -498,6 +500,9 @@ def read_map(path, target_vertices: int | None = None) -> DenseMap:
         start, torn, residual = str(f.attrs["start"]), float(f.attrs["torn"]), float(f.attrs["residual"])
         energies = {str(k): float(v) for k, v in json.loads(f.attrs["energies"]).items()}
         warnings = json.loads(f.attrs.get("warnings", "[]"))
+        descriptor = str(f.attrs.get("descriptor", ""))
+    if not descriptor:
+        raise MeshError(path, "map records no descriptor; recompute it with `tritex correspond`")
     if not all(np.all(np.isfinite(data[k])) for k in ("target_vertices", "source_bary", "source_points", "fmap",
                                                         "target_to_source", "affine", "displacement")):
         raise MeshError(path, "map holds non-finite values")
@@ -507,4 +512,4 @@ def read_map(path, target_vertices: int | None = None) -> DenseMap:
                     data["source_bary"].astype(np.float64), data["source_points"].astype(np.float64),
                     data["fmap"].astype(np.float64), data["target_to_source"].astype(np.float64), start, torn,
                     data["affine"].astype(np.float64), data["displacement"].astype(np.float64), data["allowed"],
-                    energies, residual, [str(w) for w in warnings] if isinstance(warnings, list) else [])
+                    energies, residual, [str(w) for w in warnings] if isinstance(warnings, list) else [], descriptor)

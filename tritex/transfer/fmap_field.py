@@ -11,10 +11,11 @@ from tritex.transfer.source_asset import SourceAsset
 
 
 def correspondence(source: FeatureFile, target: FeatureFile, source_path="<source>", target_path="<target>", settings=None,
-                   learned: tuple[np.ndarray, np.ndarray] | None = None):
+                   learned: tuple[np.ndarray, np.ndarray] | None = None, checkpoint: str | None = None):
     """The dense map of `target` onto `source` from their feature files (`tritex.transfer.correspond`).
-    `learned` (the source's and the target's rows at their spectral vertices, `tritex.features.learned`) is
-    the spectral map's descriptor in place of the files' axiomatic channels."""
+    `learned` (the source's and the target's rows at their spectral vertices, `tritex.features.learned`, made
+    by the ULRSSM `checkpoint` the map records) is the spectral map's descriptor in place of the files'
+    axiomatic channels."""
     from tritex.transfer.correspond import MapSettings, descriptors, fit_map, unmappable
 
     for key in ("backend", "config_hash"):
@@ -32,6 +33,7 @@ def correspondence(source: FeatureFile, target: FeatureFile, source_path="<sourc
         src_desc, tgt_desc = learned
     dense = fit_map(src_spec, src_desc, tgt_spec, tgt_desc, (source.vertices, source.faces), (target.vertices, target.faces),
                     settings or MapSettings(), learned)
+    dense.descriptor = "axiomatic" if learned is None else checkpoint or "learned"
     for w in dense.warnings:
         warn(f"{target_path}: {w}")
     return dense

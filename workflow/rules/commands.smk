@@ -103,8 +103,16 @@ def correspond_item(category, source, target):
     files = [f"results/features/{source}.h5", f"results/features/{target}.h5"]
     learned = [learned_path(LEARNED[category], a) for a in (source, target)] if LEARNED[category] else []
     out = f"results/maps/{category}/{source}/{target}.h5"
-    argv = ["correspond", *files, out] + (["--learned-source", learned[0], "--learned-target", learned[1]] if learned else [])
+    argv = ["correspond", *files, out] + descriptor_argv(category, learned)
     return _item(f"{category}/{source}/{target}", target, argv, files + learned, [out])
+
+
+def descriptor_argv(category, learned):
+    """The descriptor arguments of a command that computes a map: the category's checkpoint with its source's
+    and target's learned files, or `--learned none` (the axiomatic channels), so no command relies on a default."""
+    if not LEARNED[category]:
+        return ["--learned", "none"]
+    return ["--learned", LEARNED[category], "--learned-source", learned[0], "--learned-target", learned[1]]
 
 
 def map_picture_item(category, source, target):
@@ -134,10 +142,10 @@ def transfer_command(method, category, source, name, target, prepared, out, map_
     if map_file:
         inputs.append(map_file)
         argv += ["--map", map_file]
-    elif m.uses_map(ALIGN) and LEARNED[category]:
-        learned = [learned_path(LEARNED[category], source), learned_target]
+    elif m.uses_map(ALIGN):
+        learned = [learned_path(LEARNED[category], source), learned_target] if LEARNED[category] else []
         inputs += learned
-        argv += ["--learned-source", learned[0], "--learned-target", learned[1]]
+        argv += descriptor_argv(category, learned)
     return _item(name, target, argv + shlex.split(BAKE_ARGS), inputs, [out])
 
 
