@@ -144,7 +144,7 @@ def main(argv=None):
     from tritex.transfer.source_asset import SourceAsset
     from tritex.transfer.bake import bake
     from tritex.transfer.network_field import load_model
-    from tritex.geometry.stages import read_frame
+    from tritex.geometry.stages import read_frame, read_transform
     from tritex.transfer.apply import transfer_one
     from tritex.config.settings import learned_checkpoint
 
@@ -208,6 +208,7 @@ def main(argv=None):
             results.mkdir(parents=True, exist_ok=True)
             first_row, first_timing = len(rows), len(timings)
             learned_files = (source_learned, caches.learned_beside(prepared[1], checkpoint)) if checkpoint else None
+            frame = read_transform(prepared[2])
             runs = [("fmap", "fmap", "none", None), ("nn", "nn", "auto", None)]
             if a.no_align_row or deformation in ROTATED_PAIRS:
                 runs.append(("nn, no align", "nn", "none", None))
@@ -219,10 +220,10 @@ def main(argv=None):
                 transfer_one(m, *prepared, glb, method, settings, "none", source, align, checkpoint=checkpoint,
                              learned_files=learned_files)
                 timings.append({"source": name, "target": deformation, "method": label, "seconds": time.perf_counter() - start})
-                rows.append(scored(category, name, deformation, label, evaluate_pair(source_files[0], glb, prepared[2], gt, size)))
+                rows.append(scored(category, name, deformation, label, evaluate_pair(source_files[0], glb, frame, gt, size)))
             glb = results / "nearest_point.glb"
             export_glb(bake(load_mesh(prepared[0]), point_field, settings), glb, read_frame(prepared[2]))
-            rows.append(scored(category, name, deformation, "nearest point", evaluate_pair(source_files[0], glb, prepared[2], gt, size)))
+            rows.append(scored(category, name, deformation, "nearest point", evaluate_pair(source_files[0], glb, frame, gt, size)))
             print(" ".join(f"{r['source']}/{r['target']} {r['method']}: {r['psnr']:.2f} dB" for r in rows[first_row:]), flush=True)
             cache.write_text(json.dumps({"rows": rows[first_row:], "timings": timings[first_timing:]}))
 

@@ -36,6 +36,7 @@ from tritex.eval.deform import make_benchmark  # noqa: E402
 from tritex.eval.evaluate import evaluate_pair, markdown_table  # noqa: E402
 from tritex.runtime.snakemake_runner import snakemake_command, tool_env  # noqa: E402
 from tritex.config.settings import Bake  # noqa: E402
+from tritex.geometry.stages import read_transform  # noqa: E402
 from tritex.transfer.source_asset import SourceAsset  # noqa: E402
 from tritex.transfer.network_field import load_model  # noqa: E402
 from tritex.transfer.apply import transfer_one  # noqa: E402
@@ -106,7 +107,7 @@ def bench_source(name: str, out: Path, steps: int | None, head: str = "colour", 
             transfer_one(model if METHODS[method].needs_model or METHODS[method].reference_stands_in else None, *prepared, glb, method, Bake(),
                          palette, source if METHODS[method].needs_source or METHODS[method].needs_model else None, align="none")
             scored[label] = evaluate_pair(work / "results" / "normalized" / f"{name}.glb", glb,
-                                          work / "results" / "normalized" / f"{t}.json", gt.get(t, str(src)))
+                                          read_transform(work / "results" / "normalized" / f"{t}.json"), gt.get(t, str(src)))
         nn, raw = scored["nn"], scored["raw"]
         deformation = "self" if t == name else t.split("_")[-1]
         result.append({

@@ -92,9 +92,10 @@ def gt_inputs(pairs: list[dict], config: dict) -> list[str]:
 def score_result(pair: dict, work: Path, result_glb, size: int, inception: str = "", clip: str = "") -> dict:
     """`tritex.eval.evaluate.evaluate_pair` of one result against the pair's ground truth (10 views)."""
     from tritex.eval.evaluate import evaluate_pair
+    from tritex.geometry.stages import read_transform
 
     files = gt_prepared(pair, work)
-    return evaluate_pair(files["source"], result_glb, files["frame"], pair["gt"], size, inception, clip)
+    return evaluate_pair(files["source"], result_glb, read_transform(files["frame"]), pair["gt"], size, inception, clip)
 
 
 METRICS = ("psnr", "ssim", "delta_e", "sharpness", "hist_to_source", "sifid", "clip")

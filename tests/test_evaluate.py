@@ -33,6 +33,8 @@ def test_self_pair_is_perfect_and_a_recoloured_one_is_not(fish, tmp_path):
     save_glb(grey, tmp_path / "grey.glb")
     worse = evaluate_pair(fish / "n.glb", tmp_path / "grey.glb", read_transform(fish / "n.json"), original, size=96)
     assert worse["psnr"] < 20 and worse["hist_to_source"] > 0.5 and worse["sharpness"] < 0.5
+    with pytest.raises(TypeError, match="4x4 normalization matrix"):  # the JSON's path, as three benchmarks once passed
+        evaluate_pair(fish / "n.glb", original, fish / "n.json", original, size=96)
 
 
 def test_weighted_metrics_run_through_their_loaders(fish, tmp_path):

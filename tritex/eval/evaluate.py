@@ -113,6 +113,8 @@ def evaluate_pair(
     """
     from tritex.geometry.mesh_io import load_mesh
 
+    if frame is not None and np.shape(frame) != (4, 4):  # a caller that hands the JSON's path fails here, not in the renderer
+        raise TypeError(f"frame must be the target's 4x4 normalization matrix (read_transform of its JSON), got {type(frame).__name__}")
     source = view_set(load_mesh(source_glb), size)
     result = view_set(in_frame(load_mesh(result_glb), frame), size)
     p, pm = pooled(result.images, result.masks)
