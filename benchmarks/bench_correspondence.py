@@ -13,6 +13,8 @@ like the workflow prepares them (normalize, simplify, geometric features with th
 baked at 512^2 and written in the target's original frame. Methods:
   fmap          the dense correspondence (`tritex transfer --method fmap`), its spectral map from the cpu
                 preset's descriptor (`correspond.learned`, --learned to choose; learned files made once per mesh)
+  fmap, axiomatic  fmap from the feature files' axiomatic channels (`correspond.learned: none`), where the
+                preset's descriptor is a learned one
   nn            nearest source sample in feature space, after the automatic alignment
                 (`--method nn --align auto`, no model)
   nn, no align  the same without the alignment (rotated targets only, unless --no-align-row)
@@ -209,16 +211,18 @@ def main(argv=None):
             first_row, first_timing = len(rows), len(timings)
             learned_files = (source_learned, caches.learned_beside(prepared[1], checkpoint)) if checkpoint else None
             frame = read_transform(prepared[2])
-            runs = [("fmap", "fmap", "none", None), ("nn", "nn", "auto", None)]
+            runs = [("fmap", "fmap", "none", None, checkpoint), ("nn", "nn", "auto", None, checkpoint)]
+            if checkpoint:
+                runs.append(("fmap, axiomatic", "fmap", "none", None, None))
             if a.no_align_row or deformation in ROTATED_PAIRS:
-                runs.append(("nn, no align", "nn", "none", None))
+                runs.append(("nn, no align", "nn", "none", None, None))
             if model is not None:
-                runs.append(("network", "network", "auto", model))
-            for label, method, align, m in runs:
+                runs.append(("network", "network", "auto", model, checkpoint))
+            for label, method, align, m, descriptor in runs:
                 glb = results / f"{label.replace(', ', '_').replace(' ', '_')}.glb"
                 start = time.perf_counter()
-                transfer_one(m, *prepared, glb, method, settings, "none", source, align, checkpoint=checkpoint,
-                             learned_files=learned_files)
+                transfer_one(m, *prepared, glb, method, settings, "none", source, align, checkpoint=descriptor,
+                             learned_files=learned_files if descriptor else None)
                 timings.append({"source": name, "target": deformation, "method": label, "seconds": time.perf_counter() - start})
                 rows.append(scored(category, name, deformation, label, evaluate_pair(source_files[0], glb, frame, gt, size)))
             glb = results / "nearest_point.glb"
@@ -280,12 +284,16 @@ def main(argv=None):
         if scores:
             checks.append((f"fmap >= 25 dB on {target}, every source", min(scores.values()) >= 25,
                            f"min {min(scores.values()):.2f} dB ({min(scores, key=scores.get)})"))
+    if "fmap, axiomatic" in methods:  # the learned-correspondence issue: the learned descriptor must not cost the copies
+        learned, axiomatic = overall("fmap", "psnr"), overall("fmap, axiomatic", "psnr")
+        checks.append(("fmap within 0.5 dB of fmap, axiomatic (deformed, mean of categories)", learned >= axiomatic - 0.5,
+                       f"{learned:.2f} vs {axiomatic:.2f}"))
     for method in methods:
         gaps = []
         for name in names:
             pair = {r["target"]: min(r["psnr"], ROTATION_CAP) for r in rows if r["source"] == name and r["method"] == method}
             gaps += [(pair[u] - pair[r], f"{name} {r}") for r, u in ROTATED_PAIRS.items() if r in pair and u in pair]
-        if gaps and method in METHODS:  # a transfer method, not a reference such as the nearest point
+        if gaps and (method in METHODS or method == "fmap, axiomatic"):  # a transfer method, not a reference such as the nearest point
             worst = max(gaps)
             checks.append((f"{method}: no turned target loses more than 1 dB against its twin", worst[0] <= 1.0,
                            f"largest drop {worst[0]:.2f} dB ({worst[1]}) over {len(gaps)} pairs"))

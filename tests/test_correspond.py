@@ -362,3 +362,21 @@ def test_one_shot_fmap_trains_nothing(tmp_path):
     proc = run()
     assert proc.returncode == 2 and "is not the result of an earlier tritex run here" in proc.stderr, proc.stderr[-2000:]
     assert result.read_bytes() == edited
+
+
+def test_a_turned_fish_maps_as_well_from_the_learned_descriptor(fish, tmp_path):
+    """smal reads positions in the canonical frame, so its spectral map of a turned target is wrong; the
+    intrinsic start (the axiomatic descriptor's) beside the learned one keeps the map right. With the learned
+    map as the only intrinsic start, fmap on such targets fell from 25 to 13 dB (bench_correspondence, rotate,
+    fish3, 2026-12-22), and this map's mean error was 0.13."""
+    from tritex.features.learned import descriptor_rows
+
+    _, source, _, src_files, _ = fish
+    turned = renormalize(rotated_bend(source))
+    tgt_path = prepared(tmp_path, "turned", turned.bare())[1]
+    src, tgt = read_features(src_files[1]), read_features(tgt_path)
+    rows, checkpoint = descriptor_rows("smal", src, tgt, src_files[1], tgt_path)
+    dense = correspondence(src, tgt, learned=rows, checkpoint=checkpoint)
+    error = np.linalg.norm(dense.source_points - ground_truth_points(source, turned, tgt.spectral.vertices), axis=1)
+    assert dense.descriptor == "smal" and dense.start != "learned", (dense.start, dense.energies)
+    assert error.mean() < MAP_ERROR_BOUND, (error.mean(), dense.start, dense.energies)

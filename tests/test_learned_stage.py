@@ -102,7 +102,7 @@ def correspond(fish, out, *learned):
                            *learned, "--threads", "1"], env=tool_env(), capture_output=True, text=True, cwd=REPO)
 
 
-def test_the_learned_rows_are_the_spectral_maps_descriptor(fish, monkeypatch):
+def test_the_learned_rows_are_the_learned_starts_descriptor_beside_the_axiomatic_one(fish, monkeypatch):
     from tritex.transfer import correspond as module
     from tritex.transfer.fmap_field import correspondence
 
@@ -112,7 +112,9 @@ def test_the_learned_rows_are_the_spectral_maps_descriptor(fish, monkeypatch):
     rows, checkpoint = read_learned_pair(fish / "smal" / "clownfish.h5", fish / "smal" / "shark.h5", len(source.spectral.vertices),
                                          len(target.spectral.vertices))
     dense = correspondence(source, target, learned=rows, checkpoint=checkpoint)
-    assert len(seen) == 1 and seen[0][0] is rows[0] and seen[0][1] is rows[1]
+    assert len(seen) == 2 and seen[1][0] is rows[0] and seen[1][1] is rows[1]  # the intrinsic start's, then the learned one's
+    assert seen[0][0].shape[0] == len(source.spectral.vertices) and seen[0][0].shape[1] != 256  # the axiomatic channels
+    assert set(dense.energies) == {"canonical", "intrinsic", "learned"} and dense.start in dense.energies
     assert checkpoint == "smal" and dense.descriptor == "smal"
     write_map(fish / "recorded.h5", dense)
     assert read_map(fish / "recorded.h5").descriptor == "smal"  # the map file says what it was fitted from

@@ -5,10 +5,10 @@ lookup picks the wrong point and a regression averages. A functional map is fitt
 whole shape at once, and a texture copied through a precise map keeps the source's texels.
 
 How (the machinery is pyFM's, `pyfmaps` on PyPI):
-1. Descriptors: ULRSSM's learned features at the spectral vertices (`tritex.features.learned`, the
-   `correspond.learned` setting), or with `none` the configured features without the geometric
-   backend's frame channels (normals, positions) read there; either reduced by a PCA fitted on the
-   source when wide (256 learned channels, diff3f's 2048).
+1. Descriptors: the configured features without the geometric backend's frame channels (normals,
+   positions) read there, and, unless `correspond.learned` is `none`, ULRSSM's learned features at the
+   spectral vertices (`tritex.features.learned`) beside them; each reduced by a PCA fitted on the
+   source when wide (256 learned channels, diff3f's 2048). Steps 2-4 run once per descriptor.
 2. A functional map of size `k_init` from descriptor preservation, commutativity with the
    Laplacian and with the descriptors, and the orientation-preserving term (Ren et al. 2018),
    which stops left/right flips on symmetric shapes.
@@ -17,11 +17,13 @@ How (the machinery is pyFM's, `pyfmaps` on PyPI):
    around its nearest vertex (Ezuz & Ben-Chen 2017, restricted to the 1-ring), so it maps to a
    source face and barycentrics rather than to a vertex. A trimmed similarity fit of that map is
    the intrinsic start.
-5. Registration (`tritex.transfer.register`): the target is deformed onto the source from two starts, the
-   intrinsic one and the canonical one (the normalized frames as they are, the boxes' proportions
-   matched axis by axis: meshes of a category face the same way once normalized, the paper's own
-   assumption). The start whose registration ends at the lower energy wins: that criterion is the
-   registration's own and favours neither start. A turned target's canonical start ends far off.
+5. Registration (`tritex.transfer.register`): the target is deformed onto the source from each start:
+   the intrinsic one, the learned one (the same from the learned descriptor's map) and the canonical
+   one (the normalized frames as they are, the boxes' proportions matched axis by axis: meshes of a
+   category face the same way once normalized, the paper's own assumption). The start whose
+   registration ends at the lower energy wins: that criterion is the registration's own and favours
+   none. A turned target's canonical start ends far off, and so does its learned one: the `smal`
+   checkpoint reads positions in the canonical frame (benchmarks/results/correspondence.json, rotate).
    The target's loose pieces are registered with its largest one (`register_pieces`), each moving as
    the body beside it does.
 6. Pieces (`tritex.transfer.pieces`): every target piece is matched to the source pieces it may take
@@ -64,7 +66,7 @@ class MapSettings:
     descriptor_dims: int = 32
     subsample: int = 3000  # ZoomOut's nearest-neighbour steps on this many farthest points
     trim: float = 0.2  # share of the worst correspondences the similarity fit ignores
-    starts: tuple[str, ...] = ("canonical", "intrinsic")  # the registration's starts (STARTS)
+    starts: tuple[str, ...] = ("canonical", "intrinsic", "learned")  # the registration's starts (STARTS; learned: with learned rows)
     snap_reach: float = 0.03  # spectral images this close to the registration's may replace them (`snapped`)
     register_pieces: bool = True  # the loose pieces registered with the body (`tritex.transfer.pieces.with_loose_pieces`)
     register: RegisterSettings = field(default_factory=RegisterSettings)
@@ -354,6 +356,7 @@ def canonical_start(source_vertices: np.ndarray, target_vertices: np.ndarray) ->
 STARTS = {
     "canonical": lambda source_vertices, target_vertices, intrinsic: canonical_start(source_vertices, target_vertices),
     "intrinsic": lambda source_vertices, target_vertices, intrinsic: intrinsic,
+    "learned": lambda source_vertices, target_vertices, intrinsic: intrinsic,  # the learned descriptor's intrinsic fit
 }
 
 
@@ -381,20 +384,32 @@ def snapped(target: Spectral, reg, intrinsic: np.ndarray, settings: "MapSettings
     return reg.displacement + np.where(agree[:, None], intrinsic - moved, 0.0)
 
 
+def spectral_images(source: Spectral, source_desc: np.ndarray, target: Spectral, target_desc: np.ndarray,
+                    settings: "MapSettings") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(functional map, source face, barycentrics, point) of each target spectral vertex: the spectral map
+    from one pair of descriptors (steps 2-4)."""
+    fm, p2p = functional_map(source, source_desc, target, target_desc, settings)
+    face, bary = precise_map(source, target, fm, p2p)
+    return fm, face, bary, np.einsum("nk,nkd->nd", bary, source.vertices[source.faces[face]])
+
+
 def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_desc: np.ndarray,
             source_mesh: tuple[np.ndarray, np.ndarray], target_mesh: tuple[np.ndarray, np.ndarray],
             settings: MapSettings = MapSettings(), learned: tuple[np.ndarray, np.ndarray] | None = None) -> DenseMap:
     """The dense map target -> source; see the module docstring. `source_mesh` and `target_mesh` are
     the feature meshes (vertices, faces), every piece of them. `learned`: the learned rows at the source's and
-    the target's spectral vertices (`tritex.features.learned`), when they are the descriptors; checked here
-    to fit the spectral meshes."""
+    the target's spectral vertices (`tritex.features.learned`), the learned start's descriptor beside
+    `source_desc` and `target_desc` (the intrinsic start's), checked here to fit the spectral meshes; the
+    map's spectral images (`fmap`, `spectral_points`) are then the learned descriptor's."""
     if learned is not None and (len(learned[0]), len(learned[1])) != (len(source.vertices), len(target.vertices)):
         raise ValueError(f"learned rows ({len(learned[0])}, {len(learned[1])}) do not fit the spectral meshes "
                          f"({len(source.vertices)}, {len(target.vertices)} vertices)")
-    fm, p2p = functional_map(source, source_desc, target, target_desc, settings)
-    face, bary = precise_map(source, target, fm, p2p)
-    points = np.einsum("nk,nkd->nd", bary, source.vertices[source.faces[face]])
-    intrinsic = trimmed_similarity(target.vertices, points, target.areas, settings.trim)
+    spectra = {"intrinsic": spectral_images(source, source_desc, target, target_desc, settings)}
+    if learned is not None:
+        spectra["learned"] = spectral_images(source, learned[0], target, learned[1], settings)
+    fm, face, bary, points = primary = spectra["learned" if learned is not None else "intrinsic"]
+    starts = [name for name in settings.starts if name in spectra or name not in ("intrinsic", "learned")]
+    fits = {name: trimmed_similarity(target.vertices, spectra.get(name, primary)[3], target.areas, settings.trim) for name in starts}
     s_vertices, s_faces = (np.asarray(a) for a in source_mesh)
     t_vertices, t_faces = (np.asarray(a) for a in target_mesh)
     source_tips = source.vertices[tips(source.vertices, source.faces, settings.register.tip_radius)]
@@ -405,11 +420,11 @@ def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_
     t_label, n_t = piece_labels(t_vertices, t_faces)
     whole = with_loose_pieces(target, t_vertices, t_faces, t_label, n_t) if settings.register_pieces and n_t <= MAX_PIECES else target
     target_features = nearest_rows_of(target.vertices, learned[1], whole.vertices) if by_feature else None
-    runs = {name: register(whole, onto, STARTS[name](s_vertices, t_vertices, intrinsic), settings.register,
-                           source_tips, target_tips, points, target_features) for name in settings.starts}
+    runs = {name: register(whole, onto, STARTS[name](s_vertices, t_vertices, fits[name]), settings.register,
+                           source_tips, target_tips, spectra.get(name, primary)[3], target_features) for name in starts}
     start = min(runs, key=lambda name: runs[name].energy)
     reg = dataclasses.replace(runs[start], displacement=runs[start].displacement[: len(target.vertices)])  # the body's
-    displacement = snapped(target, reg, points, settings)
+    displacement = snapped(target, reg, spectra.get(start, primary)[3], settings)
     dense = DenseMap(target.vertices, face, bary, points, fm, np.eye(4), start, 0.0, reg.affine, displacement,
                      np.ones((1, 1), bool), {n: float(r.energy) for n, r in runs.items()}, float(reg.residual),
                      spectral_points=points)

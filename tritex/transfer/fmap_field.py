@@ -14,8 +14,8 @@ def correspondence(source: FeatureFile, target: FeatureFile, source_path="<sourc
                    learned: tuple[np.ndarray, np.ndarray] | None = None, checkpoint: str | None = None):
     """The dense map of `target` onto `source` from their feature files (`tritex.transfer.correspond`).
     `learned` (the source's and the target's rows at their spectral vertices, `tritex.features.learned`, made
-    by the ULRSSM `checkpoint` the map records) is the spectral map's descriptor in place of the files'
-    axiomatic channels."""
+    by the ULRSSM `checkpoint` the map records) is the learned start's descriptor, beside the files'
+    axiomatic channels for the intrinsic start."""
     from tritex.transfer.correspond import MapSettings, descriptors, fit_map, unmappable
 
     for key in ("backend", "config_hash"):
@@ -27,10 +27,7 @@ def correspondence(source: FeatureFile, target: FeatureFile, source_path="<sourc
         problem = unmappable(spectral.coverage, spectral.shells)
         if problem:  # found before minutes of fitting, and before a collapsed alignment fails without a name
             raise MeshError(path, problem)
-    if learned is None:
-        src_desc, tgt_desc = (descriptors(f.features, f.channels, spec) for f, spec in ((source, src_spec), (target, tgt_spec)))
-    else:
-        src_desc, tgt_desc = learned
+    src_desc, tgt_desc = (descriptors(f.features, f.channels, spec) for f, spec in ((source, src_spec), (target, tgt_spec)))
     dense = fit_map(src_spec, src_desc, tgt_spec, tgt_desc, (source.vertices, source.faces), (target.vertices, target.faces),
                     settings or MapSettings(), learned)
     dense.descriptor = "axiomatic" if learned is None else checkpoint or "learned"
