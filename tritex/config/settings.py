@@ -112,9 +112,10 @@ class Bake:
 
 @dataclass(frozen=True)
 class Correspond:
-    """The spectral map's descriptor: ULRSSM's learned features (the `learned` stage) from the checkpoint the
-    category's kind picks (`auto`, `checkpoint_for`) or a named one, or `none` for the axiomatic channels of
-    the feature file (benchmarks/results/ulrssm.json: spectral map PCK@10 0.41 learned against 0.18)."""
+    """The learned start's descriptor: a spectral map from ULRSSM's learned features (the `learned` stage),
+    beside the one from the feature file's axiomatic channels, by the checkpoint the category's kind picks
+    (`auto`, `checkpoint_for`) or a named one; `none` for the axiomatic map alone
+    (benchmarks/results/ulrssm.json: spectral map PCK@10 0.41 learned against 0.18)."""
 
     learned: str = "auto"
 

@@ -149,7 +149,7 @@ properties:
       learned:
         type: string
         enum: [auto, none, smal, dt4d]
-        description: "the spectral map's descriptor: ULRSSM's learned features from the checkpoint of the category's kind (auto), from a named checkpoint (smal, dt4d), or none for the feature file's axiomatic channels"
+        description: "the learned start's descriptor, a spectral map beside the axiomatic one: ULRSSM's learned features from the checkpoint of the category's kind (auto) or a named checkpoint (smal, dt4d); none for the feature file's axiomatic channels alone"
   transfer:
     type: object
     additionalProperties: false
