@@ -201,6 +201,8 @@ PRESET_MIRRORS = {
     ("transfer", "align"): "transfer.align",
     ("transfer", "palette"): "transfer.palette",
     ("features", "backend"): "features.backend",
+    ("correspond", "learned"): "correspond.learned",
+    ("transfer", "learned"): "correspond.learned",
 }
 
 
