@@ -258,11 +258,11 @@ def _train(p):
 
 
 def _descriptor_arguments(p, default: str) -> None:
-    """The spectral map's descriptor, for the commands that compute a correspondence (`_descriptor`)."""
+    """The learned start's descriptor, for the commands that compute a correspondence (`_descriptor`)."""
     p.add_argument("--learned", choices=LEARNED_CHOICES,
-                   help=f"the spectral map's descriptor (correspond.learned; default: {default}, {CPU.correspond.learned} "
-                        "for cpu): auto, ULRSSM's checkpoint for --kind; a checkpoint by name; none, the feature files' "
-                        "axiomatic channels. Without learned files, the rows are computed here")
+                   help=f"the learned start's descriptor, a spectral map beside the axiomatic one (correspond.learned; "
+                        f"default: {default}, {CPU.correspond.learned} for cpu): auto, ULRSSM's checkpoint for --kind; a "
+                        "checkpoint by name; none, the axiomatic map alone. Without learned files, the rows are computed here")
     p.add_argument("--kind", help="what the source and target are (quadrupeds, humanoids, fish, birds, ...), for --learned "
                                   "auto (default: none given, an unknown kind: dt4d)")
     p.add_argument("--learned-source", help="the source's learned feature file (`tritex learned`), with --learned-target: "
@@ -327,8 +327,8 @@ def _transfer(p):
 
         is_checkpoint = a.model.endswith(".pt")
         model = load_model(a.model, a.device) if is_checkpoint else None
-        preset_name = model.checkpoint.get("preset", a.preset) if model is not None else a.preset
-        preset = resolve({"preset": preset_name})["transfer"]
+        resolved = resolve({"preset": model.checkpoint.get("preset", a.preset) if model is not None else a.preset})
+        preset = resolved["transfer"]
         from_preset, a.method = a.method is None, a.method or preset["method"]
         source_mesh = a.source_mesh or (None if is_checkpoint else a.model)
         has_source = bool(source_mesh and a.source_features)
@@ -344,7 +344,7 @@ def _transfer(p):
             raise ValueError("--align auto needs the source's files (--source-mesh with a checkpoint, and --source-features)")
         settings = Bake(mode=a.bake_mode, size=a.bake_size, gutter=a.gutter, uv_mode=a.uv_mode)
         a.palette = a.palette or preset["palette"]
-        checkpoint, files = _descriptor(a, resolve({"preset": preset_name})["correspond"]["learned"])
+        checkpoint, files = _descriptor(a, resolved["correspond"]["learned"])
         if files and not a.features:
             raise ValueError("--learned-source and --learned-target are a prepared target's files (with --features)")
         if a.features:

@@ -100,7 +100,7 @@ def read_learned_pair(source_path, target_path, source_vertices: int, target_ver
 
 def descriptor_rows(checkpoint: str | None, source, target, source_path, target_path,
                     files: tuple | None = None) -> tuple[tuple[np.ndarray, np.ndarray] | None, str | None]:
-    """(rows, checkpoint): the spectral map's descriptor for a source and a target (feature files). With
+    """(rows, checkpoint): the learned start's descriptor for a source and a target (feature files). With
     learned feature files `files` (the source's, the target's), their rows, made by `checkpoint` when one is
     named; else the ULRSSM `checkpoint`'s rows computed here; (None, None), the feature files' axiomatic
     channels, with neither.
