@@ -68,9 +68,7 @@ def main(argv=None):
         else (work / "normalized.glb", work / "features.h5", work / "frame.json")
     source = SourceAsset.load(source_files[0], source_files[1])
     checkpoint = learned_checkpoint(resolved["correspond"]["learned"], "fish")
-    source_learned = work / f"learned_{checkpoint}.h5"
-    if checkpoint and not source_learned.exists():
-        learned_file(source_files[1], source_learned, checkpoint)
+    source_learned = caches.learned_beside(source_files[1], checkpoint)  # work/learned_{checkpoint}.h5
     bent = bend(load_normalized(mesh_sets.mesh_file("fish/blub.glb")))
     rows = []
     for faces in sizes:

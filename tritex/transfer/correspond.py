@@ -352,7 +352,8 @@ def canonical_start(source_vertices: np.ndarray, target_vertices: np.ndarray) ->
     return out
 
 
-# A start of the registration: (source feature mesh vertices, target feature mesh vertices, intrinsic fit) -> 4x4.
+# A start of the registration: (source feature mesh vertices, target feature mesh vertices, the fit of its
+# spectral map, None for a start without one) -> 4x4.
 STARTS = {
     "canonical": lambda source_vertices, target_vertices, intrinsic: canonical_start(source_vertices, target_vertices),
     "intrinsic": lambda source_vertices, target_vertices, intrinsic: intrinsic,
@@ -407,9 +408,10 @@ def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_
     spectra = {"intrinsic": spectral_images(source, source_desc, target, target_desc, settings)}
     if learned is not None:
         spectra["learned"] = spectral_images(source, learned[0], target, learned[1], settings)
-    fm, face, bary, points = primary = spectra["learned" if learned is not None else "intrinsic"]
-    starts = [name for name in settings.starts if name in spectra or name not in ("intrinsic", "learned")]
-    fits = {name: trimmed_similarity(target.vertices, spectra.get(name, primary)[3], target.areas, settings.trim) for name in starts}
+    fm, face, bary, points = spectra["learned" if learned is not None else "intrinsic"]
+    starts = [name for name in settings.starts if name != "learned" or learned is not None]
+    images = {name: spectra[name][3] if name in spectra else points for name in starts}  # what each start's registration is guided by
+    fits = {name: trimmed_similarity(target.vertices, images[name], target.areas, settings.trim) for name in starts if name in spectra}
     s_vertices, s_faces = (np.asarray(a) for a in source_mesh)
     t_vertices, t_faces = (np.asarray(a) for a in target_mesh)
     source_tips = source.vertices[tips(source.vertices, source.faces, settings.register.tip_radius)]
@@ -420,11 +422,11 @@ def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_
     t_label, n_t = piece_labels(t_vertices, t_faces)
     whole = with_loose_pieces(target, t_vertices, t_faces, t_label, n_t) if settings.register_pieces and n_t <= MAX_PIECES else target
     target_features = nearest_rows_of(target.vertices, learned[1], whole.vertices) if by_feature else None
-    runs = {name: register(whole, onto, STARTS[name](s_vertices, t_vertices, fits[name]), settings.register,
-                           source_tips, target_tips, spectra.get(name, primary)[3], target_features) for name in starts}
+    runs = {name: register(whole, onto, STARTS[name](s_vertices, t_vertices, fits.get(name)), settings.register,
+                           source_tips, target_tips, images[name], target_features) for name in starts}
     start = min(runs, key=lambda name: runs[name].energy)
     reg = dataclasses.replace(runs[start], displacement=runs[start].displacement[: len(target.vertices)])  # the body's
-    displacement = snapped(target, reg, spectra.get(start, primary)[3], settings)
+    displacement = snapped(target, reg, images[start], settings)
     dense = DenseMap(target.vertices, face, bary, points, fm, np.eye(4), start, 0.0, reg.affine, displacement,
                      np.ones((1, 1), bool), {n: float(r.energy) for n, r in runs.items()}, float(reg.residual),
                      spectral_points=points)
