@@ -120,19 +120,18 @@ def _pairs(query, query_normals, tree, ref_normals, settings: RegisterSettings, 
     return idx[rows, best], dist[rows, best], agree[rows, best]
 
 
-def _closest(query, query_normals, surface, tree, points, normals, settings: RegisterSettings):
-    """Every query point's closest point on the source surface (exact, libigl), where that face's normal
-    agrees with the query's; elsewhere the nearest agreeing source sample: (points, distances, agree)."""
-    import igl
-
-    vertices, faces = surface
-    dist2, face, closest = igl.point_mesh_squared_distance(np.ascontiguousarray(query), vertices, faces)
-    agree = (face_normals(vertices, faces)[face] * query_normals).sum(axis=1) >= settings.normal_agreement
+def _closest(query, query_normals, source: "SourceSurface", settings: RegisterSettings):
+    """Every query point's closest point on the source surface (exact, libigl's AABB tree built once per
+    source), where that face's normal agrees with the query's; elsewhere the nearest agreeing source
+    sample: (points, distances, agree)."""
+    vertices, faces = source.surface
+    dist2, face, closest = source.faces_tree.squared_distance(vertices, faces, np.ascontiguousarray(query))
+    agree = (source.face_normals[face] * query_normals).sum(axis=1) >= settings.normal_agreement
     distance = np.sqrt(np.maximum(dist2, 0))
     if not agree.all():
         bad = np.flatnonzero(~agree)
-        idx, d, ok = _pairs(query[bad], query_normals[bad], tree, normals, settings)
-        closest[bad], distance[bad], agree[bad] = points[idx], d, ok
+        idx, d, ok = _pairs(query[bad], query_normals[bad], source.tree, source.normals, settings)
+        closest[bad], distance[bad], agree[bad] = source.points[idx], d, ok
     return closest, distance, agree
 
 
@@ -149,13 +148,13 @@ def tips(vertices: np.ndarray, faces: np.ndarray, radius: float) -> np.ndarray:
     centre = int(np.argmin(np.linalg.norm(vertices - vertices.mean(axis=0), axis=1)))
     distance = pp3d.MeshHeatMethodDistanceSolver(np.asarray(vertices, np.float64), np.asarray(faces, np.int64)).compute_distance(centre)
     distance = np.where(np.isfinite(distance), distance, 0.0)
-    out = []
-    tree = cKDTree(vertices)
-    for i in np.argsort(-distance):
-        near = tree.query_ball_point(vertices[i], radius)
-        if distance[i] >= distance[near].max() and distance[i] - distance[near].min() >= radius / 2:
-            out.append(i)
-    return np.asarray(out, np.int64)
+    near = cKDTree(vertices).query_ball_point(vertices, radius)  # each vertex's neighbourhood, itself included
+    starts = np.cumsum([0] + [len(n) for n in near[:-1]])
+    around = distance[np.concatenate(near).astype(np.int64)]
+    highest, lowest = np.maximum.reduceat(around, starts), np.minimum.reduceat(around, starts)
+    order = np.argsort(-distance)
+    keep = (distance >= highest) & (distance - lowest >= radius / 2)
+    return order[keep[order]].astype(np.int64)
 
 
 def _side(points: np.ndarray, midline: float) -> np.ndarray:
@@ -245,6 +244,8 @@ class SourceSurface:
     normals: np.ndarray
     area: np.ndarray
     tree: object
+    faces_tree: object  # igl.AABB over the surface's faces, for exact closest points
+    face_normals: np.ndarray
     features: np.ndarray | None = None  # (samples, d) unit learned features of the samples, for feature-aware pairing
 
 
@@ -259,12 +260,15 @@ def nearest_rows_of(points: np.ndarray, rows: np.ndarray, query: np.ndarray) -> 
 def source_surface(vertices: np.ndarray, faces: np.ndarray, settings: RegisterSettings, learned=None) -> SourceSurface:
     """`learned` ((m, 3) points, (m, d) unit features there, e.g. the spectral mesh's vertices): each sample takes
     the features of the point nearest it."""
+    import igl
     from scipy.spatial import cKDTree
 
     surface = (np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64))
     points, normals, area = area_samples(*surface, settings.samples)
     features = None if learned is None else nearest_rows_of(learned[0], learned[1], points)
-    return SourceSurface(surface, points, normals, area, cKDTree(points), features)
+    faces_tree = igl.AABB()
+    faces_tree.init(*surface)
+    return SourceSurface(surface, points, normals, area, cKDTree(points), faces_tree, face_normals(*surface), features)
 
 
 def register(target: Spectral, source: SourceSurface, start: np.ndarray, settings: RegisterSettings = RegisterSettings(),
@@ -284,7 +288,7 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
     import scipy.sparse as sp
     from scipy.spatial import cKDTree
 
-    surface, points, normals, area, source_tree = source.surface, source.points, source.normals, source.area, source.tree
+    points, normals, area, source_tree = source.points, source.normals, source.area, source.tree
     faces = np.ascontiguousarray(target.faces, np.int64)
     base = apply_affine(start, target.vertices)
     centre = (target.areas @ base) / target.areas.sum()
@@ -320,7 +324,7 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
                 idx_b, d_b, ok_b = _pairs(points, normals, cKDTree(current), normals_t, settings, (source.features, target_features))
                 back = sp.csr_matrix((np.ones(len(points)), (np.arange(len(points)), idx_b)), shape=(len(points), len(current)))
             else:
-                near, d_f, ok_f = _closest(current, normals_t, surface, source_tree, points, normals, settings)
+                near, d_f, ok_f = _closest(current, normals_t, source, settings)
                 back, d_b, ok_b = _backward(points, normals, current, faces, normals_t, settings)
             residual = float(np.sqrt(((t_area * d_f**2).sum() + (s_area * d_b**2).sum()) / 2))
             energy = residual**2 + final_penalty * float((lam[:, None] * coef[3:] ** 2).sum())
