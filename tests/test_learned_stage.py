@@ -21,7 +21,8 @@ from tritex.geometry.mesh import Mesh
 from tritex.geometry.mesh_io import load_mesh
 from tritex.geometry.stages import normalize_file, simplify_file
 from tritex.runtime.errors import MeshError
-from tritex.transfer.correspond import read_map, write_map
+from tritex.transfer.correspond import MapSettings, read_map, write_map
+from tritex.transfer.register import RegisterSettings
 
 
 @pytest.fixture(scope="module")
@@ -111,10 +112,12 @@ def test_the_learned_rows_are_the_learned_starts_descriptor_beside_the_axiomatic
     source, target = read_features(fish / "clownfish.h5"), read_features(fish / "shark.h5")
     rows, checkpoint = read_learned_pair(fish / "smal" / "clownfish.h5", fish / "smal" / "shark.h5", len(source.spectral.vertices),
                                          len(target.spectral.vertices))
-    dense = correspondence(source, target, learned=rows, checkpoint=checkpoint)
+    every_start = MapSettings(register=RegisterSettings(settle_stages=len(RegisterSettings().schedule)))  # none stopped early
+    dense = correspondence(source, target, learned=rows, checkpoint=checkpoint, settings=every_start)
     assert len(seen) == 2 and seen[1][0] is rows[0] and seen[1][1] is rows[1]  # the intrinsic start's, then the learned one's
     assert seen[0][0].shape[0] == len(source.spectral.vertices) and seen[0][0].shape[1] != 256  # the axiomatic channels
     assert set(dense.energies) == {"canonical", "intrinsic", "learned"} and dense.start in dense.energies
+    assert dense.energies[dense.start] == min(dense.energies.values())
     assert checkpoint == "smal" and dense.descriptor == "smal"
     write_map(fish / "recorded.h5", dense)
     assert read_map(fish / "recorded.h5").descriptor == "smal"  # the map file says what it was fitted from

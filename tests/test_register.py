@@ -128,3 +128,27 @@ def test_feature_aware_pairing_takes_the_partner_whose_feature_agrees_over_a_nea
     assert by_feature[1][0] == pytest.approx(0.04)
     far = _pairs(query, up[:1], cKDTree(ref), up, RegisterSettings(feature_weight=0.01), (query_features, ref_features))
     assert far[0][0] == 0  # a weight under the gap in distance keeps the nearest
+
+
+def test_starts_side_by_side_stop_a_hopeless_start_and_one_at_a_better_one_s_place():
+    import dataclasses
+
+    from tritex.features.spectral import Spectral
+    from tritex.transfer.register import register_starts, source_surface
+
+    vertices, faces = _sphere()
+    n = len(vertices)
+    body = Spectral(vertices, faces, np.zeros(3), vertices.copy(), np.full(n, 1.0 / n), np.zeros((n, 3), np.int64),
+                    np.zeros((n, 3)), 0, 1.0, 2)
+    settings = RegisterSettings()
+    source = source_surface(vertices, faces, settings)
+    off = np.eye(4)
+    off[:3, 3] = [0.0, 0.0, 3.0]  # beside the source, not on it
+    starts = {"on": (np.eye(4), None), "again": (np.eye(4), None), "off": (off, None)}
+    settled = register_starts(body, source, starts, settings)
+    assert list(settled) == ["on"]  # "again" reached its place, "off" stayed far above its energy
+    assert settled["on"].energy < 1e-4
+    every = register_starts(body, source, starts, dataclasses.replace(settings, settle_stages=len(settings.schedule)))
+    assert sorted(every) == ["again", "off", "on"]
+    assert every["again"].energy == settled["on"].energy == every["on"].energy
+    assert every["off"].energy > 100 * every["on"].energy

@@ -42,7 +42,7 @@ import scipy.sparse as sp
 from tritex.features import FRAME_CHANNELS
 from tritex.features.spectral import Spectral, locate
 from tritex.transfer.pieces import MAX_PIECES, closest_on_pieces, match_pieces, piece_labels, with_loose_pieces
-from tritex.transfer.register import RegisterSettings, apply_affine, nearest_rows_of, register, source_surface, tips
+from tritex.transfer.register import RegisterSettings, apply_affine, nearest_rows_of, register_starts, source_surface, tips
 
 MAP_FORMAT = "tritex-map/3"  # 3: records its descriptor
 TORN_RATIO = 4.0  # an edge stretched or shrunk by more than this factor is torn
@@ -87,7 +87,7 @@ class DenseMap:
     affine: np.ndarray  # (4, 4) the registration's affine part
     displacement: np.ndarray  # (n2, 3) and its displacement of each target spectral vertex
     allowed: np.ndarray  # (target pieces, source pieces) bool: where each target piece takes colours (tritex.transfer.pieces)
-    energies: dict[str, float] = field(default_factory=dict)  # each start's final registration energy
+    energies: dict[str, float] = field(default_factory=dict)  # final registration energy of each start that ran to the end (register_starts)
     residual: float = 0.0  # RMS distance of the winning registration's final pairing
     warnings: list[str] = field(default_factory=list)
     descriptor: str = "axiomatic"  # the spectral map's: the ULRSSM checkpoint whose learned rows it read, or axiomatic
@@ -438,8 +438,8 @@ def fit_map(source: Spectral, source_desc: np.ndarray, target: Spectral, target_
     t_label, n_t = piece_labels(t_vertices, t_faces)
     whole = with_loose_pieces(target, t_vertices, t_faces, t_label, n_t) if settings.register_pieces and n_t <= MAX_PIECES else target
     target_features = nearest_rows_of(target.vertices, learned[1], whole.vertices) if by_feature else None
-    runs = {name: register(whole, onto, STARTS[name](s_vertices, t_vertices, fits.get(name)), settings.register,
-                           source_tips, target_tips, images[name], target_features) for name in starts}
+    runs = register_starts(whole, onto, {name: (STARTS[name](s_vertices, t_vertices, fits.get(name)), images[name]) for name in starts},
+                           settings.register, source_tips, target_tips, target_features)
     start = min(runs, key=lambda name: runs[name].energy)
     reg = dataclasses.replace(runs[start], displacement=runs[start].displacement[: len(target.vertices)])  # the body's
     displacement = snapped(target, reg, images[start], settings)

@@ -21,10 +21,12 @@ How (a symmetric non-rigid ICP in the spirit of Smooth Shells, Eisenberger et al
   the edges there, so a part bends and stretches as a whole rather than sliding along the surface.
 The target may be the spectral mesh with its loose pieces appended (`tritex.transfer.pieces.with_loose_pieces`):
 then the source's limbs pull on a limb modelled as a shell of its own.
-`register` returns the start or the final stage's state, whichever has the lower energy (mean squared
+`registration` returns the start or the final stage's state, whichever has the lower energy (mean squared
 residual of the symmetric pairing plus the final stage's penalty on the deformation), so a target that
 already lies on its source stays exactly where it is; that energy ranks different starts without
-favouring any one of them.
+favouring any one of them. `register_starts` runs several starts side by side and stops, after the first
+stages, those far above the best by energy or already at a better one's place: the ranking settles early
+(the settings' comment), and the late stages, as dear as the early ones, go to the starts still in the running.
 """
 
 from __future__ import annotations
@@ -58,12 +60,19 @@ class RegisterSettings:
     # keypoint benchmark's birds gained (part score 0.568 -> 0.585, PCK@10 0.63 -> 0.77), humanoids lost (PCK@10 0.72 -> 0.70
     # on 22 pairs) and 8 quadruped pairs held their part score (0.802) but lost PCK@5 (0.72 -> 0.66).
     rigid_weight: float = 0.0
-    # Feature-aware pairing from learned per-vertex features (`register(target_features=...)`): in the first `feature_stages`
+    # Feature-aware pairing from learned per-vertex features (`registration(target_features=...)`): in the first `feature_stages`
     # stages each point pairs with the one of its `feature_candidates` nearest partners that minimises distance plus
     # `feature_weight` * (1 - cosine of their features); 0: geometry alone.
     feature_weight: float = 0.0
     feature_stages: int = 4
     feature_candidates: int = 24
+    # Starts registered side by side (`register_starts`) are compared after `settle_stages` stages: one whose energy is over
+    # `settle_ratio` times the best's, or that lies within `merge_reach` (area-weighted RMS, share of the longest side) of a
+    # start with a lower energy, stops there. On 24 cross-instance pairs of the keypoint benchmark the final winner's energy was
+    # never over 1.09 times the best's after two stages (1.26 after one).
+    settle_stages: int = 2
+    settle_ratio: float = 1.5
+    merge_reach: float = 0.01
 
 
 @dataclass
@@ -271,10 +280,44 @@ def source_surface(vertices: np.ndarray, faces: np.ndarray, settings: RegisterSe
     return SourceSurface(surface, points, normals, area, cKDTree(points), faces_tree, face_normals(*surface), features)
 
 
-def register(target: Spectral, source: SourceSurface, start: np.ndarray, settings: RegisterSettings = RegisterSettings(),
-             source_tips: np.ndarray | None = None, target_tips: np.ndarray | None = None,
-             intrinsic: np.ndarray | None = None, target_features: np.ndarray | None = None) -> Registration:
-    """Deform `target`'s spectral mesh, first moved by the 4x4 `start`, onto the source's surface.
+def register_starts(target: Spectral, source: SourceSurface, starts: dict, settings: RegisterSettings = RegisterSettings(),
+                    source_tips: np.ndarray | None = None, target_tips: np.ndarray | None = None,
+                    target_features: np.ndarray | None = None) -> dict:
+    """The registrations of several starts ({name: (4x4 start, its spectral images or None)}), run side by side and
+    compared after `settle_stages` stages: a start far above the best by energy, or one that has reached the place of
+    a better one, stops there and is left out of the result, so the rounds go to the starts that can still win.
+    {name: Registration} of the starts that ran to the end, the best among them."""
+    runs = {name: registration(target, source, start, settings, source_tips, target_tips, intrinsic, target_features)
+            for name, (start, intrinsic) in starts.items()}
+    if settings.settle_stages < len(settings.schedule):
+        for _ in range(settings.settle_stages + 1):
+            states = {name: next(run) for name, run in runs.items()}  # (energy, deformed vertices) as each stage begins
+        weights = target.areas / target.areas.sum()
+        kept = []
+        for name in sorted(states, key=lambda n: states[n][0]):
+            energy, place = states[name]
+            hopeless = energy > settings.settle_ratio * states[kept[0]][0] if kept else False
+            reached = any(np.sqrt(weights @ ((place - states[k][1]) ** 2).sum(axis=1)) < settings.merge_reach for k in kept)
+            if not (hopeless or reached):
+                kept.append(name)
+        runs = {name: run for name, run in runs.items() if name in kept}
+    return {name: _finished(run) for name, run in runs.items()}
+
+
+def _finished(run) -> Registration:
+    """Run a `registration` to its end."""
+    while True:
+        try:
+            next(run)
+        except StopIteration as done:
+            return done.value
+
+
+def registration(target: Spectral, source: SourceSurface, start: np.ndarray, settings: RegisterSettings = RegisterSettings(),
+                 source_tips: np.ndarray | None = None, target_tips: np.ndarray | None = None,
+                 intrinsic: np.ndarray | None = None, target_features: np.ndarray | None = None):
+    """Deform `target`'s spectral mesh, first moved by the 4x4 `start`, onto the source's surface: a generator that
+    yields (energy, deformed vertices) as each stage of the schedule begins, and returns the Registration.
 
     `source_tips` (points, `tips` of the source) are paired with `target_tips` (the target spectral mesh's
     `tips`, vertex indices) from `tip_stage` on.
@@ -316,7 +359,7 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
             tip_vertices, tip_points = target_tips[rows], source_tips[cols]
         by_feature = (settings.feature_weight > 0 and stage < settings.feature_stages and target_features is not None
                       and source.features is not None)
-        for _ in range(settings.rounds):
+        for round_ in range(settings.rounds):
             normals_t = vertex_normals(current, target.faces)
             if by_feature:
                 idx, d_f, ok_f = _pairs(current, normals_t, source_tree, normals, settings, (target_features, source.features))
@@ -328,6 +371,8 @@ def register(target: Spectral, source: SourceSurface, start: np.ndarray, setting
                 back, d_b, ok_b = _backward(points, normals, current, faces, normals_t, settings)
             residual = float(np.sqrt(((t_area * d_f**2).sum() + (s_area * d_b**2).sum()) / 2))
             energy = residual**2 + final_penalty * float((lam[:, None] * coef[3:] ** 2).sum())
+            if round_ == 0:
+                yield energy, current
             if not np.isfinite(best[0]) or (stage == len(settings.schedule) - 1 and energy < best[0]):
                 best = (energy, residual, current, coef, not np.isfinite(best[0]))  # the start, then the final stage's
             w_f = _weights(d_f, ok_f, t_area, settings.robust)
