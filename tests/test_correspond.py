@@ -98,7 +98,8 @@ def test_the_canonical_start_wins_on_a_cross_instance_pair_and_loses_on_a_turned
     src = read_features(prepared(tmp_path, "spot", spot)[1])
     straight = correspondence(src, read_features(prepared(tmp_path, "horse", horse.bare())[1]))
     turned = correspondence(src, read_features(prepared(tmp_path, "turned", renormalize(turn(horse, 150.0)).bare())[1]))
-    assert straight.start == "canonical" and straight.energies["canonical"] < straight.energies["intrinsic"], straight.energies
+    assert straight.start == "canonical", straight.energies  # the intrinsic start stopped early or ended higher
+    assert straight.energies.get("intrinsic", np.inf) > straight.energies["canonical"], straight.energies
     assert turned.start == "intrinsic", turned.energies
 
 
