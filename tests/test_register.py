@@ -31,6 +31,47 @@ def test_tips_on_opposite_sides_never_pair():
     assert len(rows) == 1
 
 
+# quaternius_cat -> khronos_fox after the coarse stages (the keypoint benchmark's tail swap): the fox's hanging tail tip
+# beyond `tip_reach` of the cat's raised one, and spot's udder, a midline tip in the middle of the body.
+FOX_TAIL = np.array([[0.0, -0.24, -0.53]])
+CAT_TAIL = np.array([[0.0, 0.39, -0.47]])
+SPOT_UDDER = np.array([[0.0, -0.33, -0.01]])
+
+
+def test_a_raised_tail_pairs_with_a_hanging_one_beyond_the_reach_at_the_same_end():
+    settings = RegisterSettings()
+    assert np.linalg.norm(FOX_TAIL - CAT_TAIL) > settings.tip_reach
+    rows, cols = _paired_tips(FOX_TAIL, CAT_TAIL, settings.tip_reach, settings.tip_midline, settings.tip_midline_reach, axis=2)
+    assert rows.tolist() == [0] and cols.tolist() == [0]
+    rows, _ = _paired_tips(FOX_TAIL, CAT_TAIL, settings.tip_reach, settings.tip_midline, 0.0, axis=2)
+    assert len(rows) == 0
+
+
+def test_a_tail_tip_never_pairs_with_a_tip_in_the_middle_of_the_body():
+    settings = RegisterSettings()
+    assert np.linalg.norm(FOX_TAIL - SPOT_UDDER) < settings.tip_midline_reach  # near enough, but not at the body's end
+    rows, _ = _paired_tips(FOX_TAIL, SPOT_UDDER, settings.tip_reach, settings.tip_midline, settings.tip_midline_reach, axis=2)
+    assert len(rows) == 0
+    rows, _ = _paired_tips(FOX_TAIL, SPOT_UDDER, settings.tip_reach, settings.tip_midline, settings.tip_midline_reach, axis=1)
+    assert len(rows) == 1  # along the other axis the two lie level: the axis decides
+
+
+def test_a_fin_in_the_middle_of_the_body_never_pairs_with_the_fin_across_it():
+    settings = RegisterSettings()
+    dorsal = np.array([[0.0, 0.25, 0.1]])
+    nose, tail, ventral = [0.0, 0.0, 0.5], [0.0, 0.0, -0.5], [0.0, -0.15, 0.1]
+    rows, _ = _paired_tips(dorsal, np.array([nose, tail, ventral]), settings.tip_reach, settings.tip_midline,
+                           settings.tip_midline_reach, axis=2)
+    assert len(rows) == 0  # level along the body, within the midline reach, but at neither end of it
+
+
+def test_leftover_midline_tips_pair_one_to_one():
+    settings = RegisterSettings()
+    two_tails = np.concatenate([FOX_TAIL, FOX_TAIL + [0.0, -0.1, 0.0]])
+    rows, cols = _paired_tips(two_tails, CAT_TAIL, settings.tip_reach, settings.tip_midline, settings.tip_midline_reach, axis=2)
+    assert rows.tolist() == [0] and cols.tolist() == [0]  # the nearer of the two, once
+
+
 def test_a_scattered_map_tears_past_the_warning_and_a_smooth_one_tears_nothing():
     import trimesh
     from types import SimpleNamespace

@@ -53,6 +53,10 @@ class RegisterSettings:
     tip_weight: float = 0.2  # all tip pairs together, against the data weight
     tip_stage: int = 2  # the stage of the schedule from which tips are paired
     tip_midline: float = 0.03  # tips nearer the plane of symmetry than this pair only with each other
+    # Midline tips left unpaired by `tip_reach` (a raised tail's tip above a hanging one's) pair with each other up to this far,
+    # at an end of the body (`_paired_tips`); 0: no such pairs. On the keypoint benchmark's quadrupeds the pairs with a swap
+    # fell from 30 to 16 of 110, its other categories unchanged (docs/results.md).
+    tip_midline_reach: float = 0.7
     intrinsic_weight: float = 1.0  # pull towards the spectral map's image where it agrees with the deformation
     intrinsic_reach: float = 0.05  # agreement scale (share of the longest side) of that pull
     intrinsic_stages: int = 4  # the stages of the schedule that feel it; the last ones fit the surfaces alone
@@ -171,9 +175,16 @@ def _side(points: np.ndarray, midline: float) -> np.ndarray:
     return np.where(np.abs(points[:, 0]) < midline, 0, np.sign(points[:, 0])).astype(np.int64)
 
 
-def _paired_tips(target_points, source_points, reach: float, midline: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Mutual nearest (target tip, source tip) pairs closer than `reach`, on the same side of the plane of
-    symmetry (a tail's tip on the midline pairs with a midline tip, never with a hip): (target rows, source rows)."""
+def _paired_tips(target_points, source_points, reach: float, midline: float = 0.0, midline_reach: float = 0.0,
+                 axis: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """(target rows, source rows) of paired tips: mutual nearest pairs closer than `reach`, on the same side of the plane
+    of symmetry (a tail's tip on the midline pairs with a midline tip, never with a hip); then the midline tips left over,
+    matched one to one (least total distance) up to `midline_reach` apart where they lie within `reach` along the body's
+    `axis` and the source's tip within `reach` of the farthest source tip at either end: a tail swings about its root, so
+    its tip may lie far above or below the other's at the same end of the body, while a tip in the middle of the body (an
+    udder, a fish's dorsal fin above its ventral one) is never a tail's."""
+    from scipy.optimize import linear_sum_assignment
+
     if not len(target_points) or not len(source_points):
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     d = np.linalg.norm(target_points[:, None] - source_points[None], axis=2)
@@ -181,7 +192,19 @@ def _paired_tips(target_points, source_points, reach: float, midline: float = 0.
         d = np.where(_side(target_points, midline)[:, None] == _side(source_points, midline)[None], d, np.inf)
     t_best, s_best = np.argmin(d, axis=1), np.argmin(d, axis=0)
     rows = np.flatnonzero((s_best[t_best] == np.arange(len(target_points))) & (d[np.arange(len(d)), t_best] < reach))
-    return rows, t_best[rows]
+    cols = t_best[rows]
+    if midline > 0 and midline_reach > 0:
+        left_t = np.setdiff1d(np.flatnonzero(_side(target_points, midline) == 0), rows)
+        left_s = np.setdiff1d(np.flatnonzero(_side(source_points, midline) == 0), cols)
+        along = np.abs(target_points[left_t, axis][:, None] - source_points[left_s, axis][None])
+        ends = source_points[:, axis].min(), source_points[:, axis].max()
+        at_end = np.minimum(np.abs(source_points[left_s, axis] - ends[0]), np.abs(source_points[left_s, axis] - ends[1])) < reach
+        allowed = (d[np.ix_(left_t, left_s)] < midline_reach) & (along < reach) & at_end[None]
+        if allowed.any():
+            r, c = linear_sum_assignment(np.where(allowed, d[np.ix_(left_t, left_s)], 1e6))
+            ok = allowed[r, c]
+            rows, cols = np.concatenate([rows, left_t[r[ok]]]), np.concatenate([cols, left_s[c[ok]]])
+    return rows, cols
 
 
 def mesh_edges(faces: np.ndarray) -> np.ndarray:
@@ -256,6 +279,11 @@ class SourceSurface:
     faces_tree: object  # igl.AABB over the surface's faces, for exact closest points
     face_normals: np.ndarray
     features: np.ndarray | None = None  # (samples, d) unit learned features of the samples, for feature-aware pairing
+
+    @property
+    def body_axis(self) -> int:
+        """The axis of the surface's longest side: the body's, in a category's canonical frame (nose to tail, head to feet)."""
+        return int(np.argmax(np.ptp(self.surface[0], axis=0)))
 
 
 def nearest_rows_of(points: np.ndarray, rows: np.ndarray, query: np.ndarray) -> np.ndarray:
@@ -355,7 +383,8 @@ def registration(target: Spectral, source: SourceSurface, start: np.ndarray, set
         edge_design = design[edges[:, 0]] - design[edges[:, 1]]
         edge_normal = edge_design.T @ edge_design
         if stage == settings.tip_stage and len(target_tips):
-            rows, cols = _paired_tips(current[target_tips], source_tips, settings.tip_reach, settings.tip_midline)
+            rows, cols = _paired_tips(current[target_tips], source_tips, settings.tip_reach, settings.tip_midline,
+                                      settings.tip_midline_reach, source.body_axis)
             tip_vertices, tip_points = target_tips[rows], source_tips[cols]
         by_feature = (settings.feature_weight > 0 and stage < settings.feature_stages and target_features is not None
                       and source.features is not None)
