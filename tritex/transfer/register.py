@@ -188,20 +188,22 @@ def _paired_tips(target_points, source_points, reach: float, midline: float = 0.
     if not len(target_points) or not len(source_points):
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     d = np.linalg.norm(target_points[:, None] - source_points[None], axis=2)
+    side_t, side_s = _side(target_points, midline), _side(source_points, midline)
     if midline > 0:
-        d = np.where(_side(target_points, midline)[:, None] == _side(source_points, midline)[None], d, np.inf)
+        d = np.where(side_t[:, None] == side_s[None], d, np.inf)
     t_best, s_best = np.argmin(d, axis=1), np.argmin(d, axis=0)
     rows = np.flatnonzero((s_best[t_best] == np.arange(len(target_points))) & (d[np.arange(len(d)), t_best] < reach))
     cols = t_best[rows]
     if midline > 0 and midline_reach > 0:
-        left_t = np.setdiff1d(np.flatnonzero(_side(target_points, midline) == 0), rows)
-        left_s = np.setdiff1d(np.flatnonzero(_side(source_points, midline) == 0), cols)
-        along = np.abs(target_points[left_t, axis][:, None] - source_points[left_s, axis][None])
-        ends = source_points[:, axis].min(), source_points[:, axis].max()
-        at_end = np.minimum(np.abs(source_points[left_s, axis] - ends[0]), np.abs(source_points[left_s, axis] - ends[1])) < reach
-        allowed = (d[np.ix_(left_t, left_s)] < midline_reach) & (along < reach) & at_end[None]
+        left_t = np.setdiff1d(np.flatnonzero(side_t == 0), rows)
+        left_s = np.setdiff1d(np.flatnonzero(side_s == 0), cols)
+        along_s = source_points[left_s, axis]
+        along = np.abs(target_points[left_t, axis][:, None] - along_s[None])
+        at_end = np.minimum(along_s - source_points[:, axis].min(), source_points[:, axis].max() - along_s) < reach
+        gap = d[np.ix_(left_t, left_s)]
+        allowed = (gap < midline_reach) & (along < reach) & at_end[None]
         if allowed.any():
-            r, c = linear_sum_assignment(np.where(allowed, d[np.ix_(left_t, left_s)], 1e6))
+            r, c = linear_sum_assignment(np.where(allowed, gap, 1e6))
             ok = allowed[r, c]
             rows, cols = np.concatenate([rows, left_t[r[ok]]]), np.concatenate([cols, left_s[c[ok]]])
     return rows, cols
