@@ -35,18 +35,13 @@ def thread_env(threads: int | None = None, base: dict | None = None) -> dict:
 
 
 def set_threads(threads: int) -> None:
-    """Cap this process's BLAS/OpenMP and torch threads (call before heavy imports where possible).
-
-    The environment reaches only libraries loaded after it; numpy's OpenBLAS is loaded by then (the benchmarks' imports),
-    so its pool is capped through threadpoolctl too. Without that, two keypoint runs of `--threads 1` side by side each
-    kept a second BLAS thread spinning beside it, and ran several times slower than with OPENBLAS_NUM_THREADS=1."""
-    from threadpoolctl import threadpool_limits
-
-    from tritex.runtime.threads import environment
+    """Cap this process's BLAS/OpenMP and torch threads (call before heavy imports where possible; numpy's OpenBLAS,
+    loaded by the benchmarks' imports, is capped in place by `cap_loaded_pools`)."""
+    from tritex.runtime.threads import cap_loaded_pools, environment
 
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     os.environ.update(environment(threads, wait={}))
-    threadpool_limits(threads)
+    cap_loaded_pools(threads)
     import torch
 
     torch.set_num_threads(threads)

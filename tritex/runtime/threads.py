@@ -47,11 +47,23 @@ def configure(threads: int | None = None, wait: dict | None = None) -> None:
     """Set this process's thread environment; call before torch (or numpy's BLAS) is imported.
 
     If torch is already loaded its OpenMP runtime has read the old environment: the counts are
-    still applied through torch (`apply_torch`), the wait policy is not.
+    still applied through torch (`apply_torch`), and to pools already loaded (`cap_loaded_pools`);
+    the wait policy is not.
     """
     os.environ.update(environment(threads, wait=wait))
+    cap_loaded_pools(threads)
     if "torch" in sys.modules:
         apply_torch(threads)
+
+
+def cap_loaded_pools(threads: int | None) -> None:
+    """BLAS and OpenMP pools already loaded (numpy's OpenBLAS, once numpy is imported) sized to `threads`, through
+    threadpoolctl: the environment reaches only libraries loaded after it. Two benchmark processes of one thread each,
+    side by side, each kept a second BLAS thread spinning without this, and ran several times slower."""
+    if threads and "numpy" in sys.modules:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(int(threads))
 
 
 def apply_torch(threads: int | None) -> None:
